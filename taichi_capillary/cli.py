@@ -1,0 +1,60 @@
+"""The ``capillary`` command line.
+
+Each module in ``taichi_capillary.commands`` defines ``register(subparsers)``, which adds one
+top-level subcommand (with its own nested subcommands if needed) and sets ``func`` on its parser
+to a callable taking the parsed ``argparse.Namespace`` and returning an exit code. Adding a
+command means adding a module; this file does not change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+
+from taichi_capillary import __version__, commands
+from taichi_capillary.config import ConfigError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="capillary",
+        description=(
+            "Simulate chemotactic microrobots in blood capillaries and train them with PPO. "
+            "Run 'capillary COMMAND --help' for the options of each command."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{commands.__name__}.{info.name}")
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        # A command group given without its subcommand, or no command at all.
+        target = getattr(args, "group_parser", parser)
+        target.print_help()
+        return 2
+    try:
+        return int(func(args) or 0)
+    except (ConfigError, FileNotFoundError, ValueError) as error:
+        print(f"capillary {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; completed outputs were written atomically and are kept",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""Frozen, validated configuration dataclasses.
+
+Every component has one frozen dataclass whose fields carry a docstring (as a comment-free
+``field(metadata={"doc": ...})`` or a plain attribute docstring). ``from_mapping`` builds one from
+a dict and rejects unknown keys with a message that lists the valid ones; ``to_dict`` gives the
+resolved configuration that is saved beside every output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration value or key is invalid; the message says which and how to fix it."""
+
+
+def _coerce(value: Any, annotation: Any, name: str) -> Any:
+    """Coerce simple JSON/TOML values to the annotated type (int -> float, list -> tuple)."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if annotation is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if origin is tuple and isinstance(value, list):
+        return tuple(value)
+    if origin in (typing.Union, types.UnionType) and value is not None:
+        non_none = [a for a in args if a is not type(None)]
+        if len(non_none) == 1:
+            return _coerce(value, non_none[0], name)
+    return value
+
+
+def from_mapping(cls: type[T], values: Mapping[str, Any] | None = None, **overrides: Any) -> T:
+    """Build the dataclass ``cls`` from ``values`` and keyword overrides, rejecting unknown keys.
+
+    Nested dataclass fields accept nested mappings. ``None`` overrides are ignored so that
+    command-line flags that were not given do not clobber values from a config file.
+    """
+    merged: dict[str, Any] = dict(values or {})
+    merged.update({k: v for k, v in overrides.items() if v is not None})
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(merged) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"unknown key(s) {unknown} for {cls.__name__}; valid keys are {sorted(fields)}"
+        )
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for name, value in merged.items():
+        annotation = hints.get(name)
+        if dataclasses.is_dataclass(annotation) and isinstance(value, Mapping):
+            value = from_mapping(annotation, value)  # type: ignore[arg-type]
+        else:
+            value = _coerce(value, annotation, name)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """The resolved configuration as plain JSON-serialisable data."""
+    return dataclasses.asdict(config)
+
+
+def require(condition: bool, message: str) -> None:
+    """Raise ``ConfigError(message)`` unless ``condition`` holds (for ``__post_init__`` checks)."""
+    if not condition:
+        raise ConfigError(message)

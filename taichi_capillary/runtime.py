@@ -1,0 +1,57 @@
+"""Taichi initialisation. Nothing in the package calls ``ti.init`` at import time."""
+
+from __future__ import annotations
+
+import taichi as ti
+
+_state: dict[str, str] = {}
+
+
+def cuda_available() -> bool:
+    """Whether Taichi can use a CUDA device here (checked without initialising Taichi)."""
+    try:
+        import torch
+
+        return bool(torch.cuda.is_available())
+    except Exception:  # noqa: BLE001 - any failure means no usable CUDA
+        return False
+
+
+def resolve_arch(arch: str) -> str:
+    """Map ``auto|cpu|cuda`` to ``cpu`` or ``cuda``; ``auto`` picks cuda when present."""
+    if arch not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"arch must be auto, cpu or cuda, not {arch!r}")
+    if arch == "auto":
+        return "cuda" if cuda_available() else "cpu"
+    return arch
+
+
+def init_taichi(arch: str = "auto", threads: int | None = None, debug: bool = False) -> str:
+    """Initialise Taichi once per process and return the arch in use ("cpu" or "cuda").
+
+    A second call with the same arch is a no-op; asking for a different arch after Taichi is
+    initialised re-initialises it (all existing fields are lost), which only tests should do.
+    ``threads`` limits CPU threads (None: Taichi's default, all cores).
+    """
+    resolved = resolve_arch(arch)
+    key = f"{resolved}/{threads}/{debug}"
+    if _state.get("key") == key:
+        return resolved
+    kwargs: dict = {"arch": ti.cuda if resolved == "cuda" else ti.cpu, "debug": debug,
+                    "log_level": ti.WARN, "offline_cache": True}
+    if threads is not None and resolved == "cpu":
+        kwargs["cpu_max_num_threads"] = int(threads)
+    ti.init(**kwargs)
+    _state["key"] = key
+    _state["arch"] = resolved
+    return resolved
+
+
+def current_arch() -> str | None:
+    """The arch Taichi was initialised with by ``init_taichi``, or None."""
+    return _state.get("arch")
+
+
+def torch_device() -> str:
+    """The torch device matching Taichi's arch (tensors shared zero-copy must live there)."""
+    return "cuda" if _state.get("arch") == "cuda" else "cpu"

@@ -1,0 +1,40 @@
+"""Configuration dataclasses reject unknown keys and coerce simple values."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+
+from taichi_capillary.config import ConfigError, from_mapping, to_dict
+
+
+@dataclass(frozen=True)
+class _Inner:
+    rate_per_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class _Outer:
+    radius_um: float = 1.0
+    count: int = 3
+    inner: _Inner = _Inner()
+    shape: tuple[int, int] = (1, 2)
+
+
+def test_unknown_key_is_rejected_with_valid_keys_listed() -> None:
+    with pytest.raises(ConfigError, match="radius_um"):
+        from_mapping(_Outer, {"radius": 2.0})
+
+
+def test_nested_mapping_and_coercion() -> None:
+    config = from_mapping(_Outer, {"radius_um": 2, "inner": {"rate_per_s": 3}, "shape": [4, 5]})
+    assert config.radius_um == 2.0 and isinstance(config.radius_um, float)
+    assert config.inner == _Inner(3.0)
+    assert config.shape == (4, 5)
+    assert to_dict(config)["inner"] == {"rate_per_s": 3.0}
+
+
+def test_none_override_keeps_file_value() -> None:
+    config = from_mapping(_Outer, {"count": 7}, count=None, radius_um=4.0)
+    assert config.count == 7 and config.radius_um == 4.0
