@@ -1,0 +1,71 @@
+"""The success rule and equilibrium estimators on synthetic distance series with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from taichi_capillary.deployment.metrics import (
+    MetricsConfig,
+    deployment_metrics,
+    periodic_distance_um,
+)
+
+
+def _series(n_robots_near: int, n_frames: int = 2000, duration_s: float = 7200.0):
+    time_s = np.linspace(0.0, duration_s, n_frames)
+    distances = np.full((n_frames, 10), 80.0)
+    distances[:, :n_robots_near] = 5.0
+    return time_s, distances
+
+
+@pytest.mark.parametrize(("near", "expected"), [(7, False), (8, True), (10, True)])
+def test_success_needs_eight_of_ten_within_20um(near: int, expected: bool) -> None:
+    metrics = deployment_metrics(*_series(near))
+    assert metrics["success"] is expected
+    assert metrics["robots_within_20um"] == near
+
+
+def test_brief_excursion_does_not_change_the_count() -> None:
+    time_s, distances = _series(8)
+    distances[-20:, :8] = 50.0  # all leave for the last 1 % of frames
+    assert deployment_metrics(time_s, distances)["success"] is True
+
+
+def test_robots_arriving_only_at_the_start_do_not_count() -> None:
+    time_s, distances = _series(0)
+    distances[:500] = 5.0  # near the source early, gone later
+    assert deployment_metrics(time_s, distances)["success"] is False
+
+
+def test_exponential_approach_gives_tau_ln10() -> None:
+    tau, d_eq, d0 = 300.0, 12.0, 112.0
+    time_s = np.linspace(0.0, 7200.0, 72001)
+    mean = d_eq + (d0 - d_eq) * np.exp(-time_s / tau)
+    distances = np.repeat(mean[:, None], 10, axis=1)
+    metrics = deployment_metrics(time_s, distances, MetricsConfig(smoothing_s=0.0))
+    assert metrics["equilibrium_distance_um"] == pytest.approx(d_eq, abs=1e-6)
+    assert metrics["time_to_equilibrium_s"] == pytest.approx(tau * np.log(10.0), abs=0.2)
+
+
+def test_noisy_exponential_is_robust() -> None:
+    rng = np.random.default_rng(5)
+    tau, d_eq, d0 = 600.0, 20.0, 120.0
+    time_s = np.linspace(0.0, 7200.0, 7201)
+    mean = d_eq + (d0 - d_eq) * np.exp(-time_s / tau)
+    distances = mean[:, None] + rng.normal(0.0, 3.0, size=(time_s.size, 10))
+    metrics = deployment_metrics(time_s, distances)
+    assert metrics["equilibrium_distance_um"] == pytest.approx(d_eq, abs=0.5)
+    # Smoothing delays the crossing by at most about half the smoothing width.
+    assert metrics["time_to_equilibrium_s"] == pytest.approx(tau * np.log(10.0), abs=40.0)
+
+
+def test_distance_uses_minimum_image_in_y() -> None:
+    positions = np.array([[119.0, 2.0], [119.0, 170.0], [125.0, 175.0]])
+    distance = periodic_distance_um(positions, (119.0, 180.0), height_um=184.0)
+    np.testing.assert_allclose(distance, [6.0, 10.0, np.hypot(6.0, 5.0)])
+
+
+def test_bad_shapes_are_rejected() -> None:
+    with pytest.raises(ValueError, match="frame, robot"):
+        deployment_metrics(np.arange(5.0), np.zeros((4, 10)))
