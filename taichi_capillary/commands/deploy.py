@@ -1,0 +1,77 @@
+"""``capillary deploy``: run trained or heuristic policies without learning and score them."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from taichi_capillary.commands._common import add_arch_argument, formatter
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "deploy",
+        help="deploy trained members or a heuristic policy and compute success metrics",
+        description=(
+            "Deploy every member of a training run (batched), one checkpoint, or a heuristic "
+            "policy (random: uniform actions; run-and-rotate: translate when the observation is "
+            "positive, rotate otherwise) for DURATION seconds without learning. Writes "
+            "DIR/summary.json (success, robots within 20 um, equilibrium distance, time to "
+            "equilibrium, and the estimator used) and DIR/deploy.h5 (distances over time, "
+            "sampled trajectories). Robot size and speed default to the checkpoint's; a "
+            "checkpoint trained for other robots or another geometry is refused unless "
+            "--transfer is given."
+        ),
+        formatter_class=formatter(),
+    )
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--run", type=Path, help="training run folder (all members)")
+    source.add_argument("--checkpoint", type=Path, help="one member checkpoint (.pt)")
+    source.add_argument("--policy", choices=["random", "run-and-rotate"],
+                        help="a heuristic reference policy")
+    parser.add_argument("--radius-um", type=float, help="robot radius (default: checkpoint's, "
+                        "or 1.4 for heuristic policies)")
+    parser.add_argument("--speed-bl", type=float, help="swim speed in body lengths/s (default: "
+                        "checkpoint's, or 2.5)")
+    parser.add_argument("--duration-s", type=float, default=7200.0, help="simulated time")
+    parser.add_argument("--robots", type=int, default=10, help="robots per deployment")
+    parser.add_argument("--repeats", type=int, default=1, help="deployments per policy")
+    parser.add_argument("--record-every-s", type=float, default=1.0,
+                        help="interval of recorded distances")
+    parser.add_argument("--seed", type=int, default=0, help="deployment seed")
+    parser.add_argument("--transfer", action="store_true",
+                        help="allow checkpoints trained for other robots or geometry")
+    parser.add_argument("--geometry", default=None, help="'default' or an image (default: the "
+                        "checkpoint's training geometry, else default)")
+    parser.add_argument("--flow", default=None, help="flow.h5 (default: solved, cached)")
+    add_arch_argument(parser)
+    parser.add_argument("--threads", type=int, help="CPU threads")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from taichi_capillary.deployment.service import deploy_from_arguments
+
+    summary = deploy_from_arguments(args)
+    print(format_table(summary))
+    print(f"wrote {args.out / 'summary.json'} and {args.out / 'deploy.h5'}")
+    return 0
+
+
+def format_table(summary: dict) -> str:
+    """A readable table of the per-policy metrics."""
+    lines = [f"{'policy':<22}{'success':>9}{'within 20um':>13}{'eq. dist (um)':>15}"
+             f"{'t_eq (s)':>10}"]
+    for name, entry in summary["policies"].items():
+        lines.append(f"{name:<22}{str(entry['success']):>9}{entry['robots_within_20um']:>13.1f}"
+                     f"{entry['equilibrium_distance_um']:>15.1f}"
+                     f"{entry['time_to_equilibrium_s']:>10.0f}")
+    for group, entry in summary.get("groups", {}).items():
+        lines.append(f"[{group}] success fraction {entry['success_fraction']:.2f} over "
+                     f"{entry['members']} polic{'y' if entry['members'] == 1 else 'ies'}; "
+                     f"counters {json.dumps(entry['safety_counters'])}")
+    lines.append(f"estimator: {summary['estimator']}")
+    return "\n".join(lines)

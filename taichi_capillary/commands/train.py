@@ -1,0 +1,82 @@
+"""``capillary train``: train a population of independent PPO agents (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+
+from taichi_capillary.commands._common import add_arch_argument, formatter
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "train",
+        help="train a population of PPO agents on the chemotaxis task",
+        description=(
+            "Train POPULATION independent agents (own networks, seeds and environments) in one "
+            "process. A config file (TOML; top-level keys of TrainConfig with [task], [ppo] and "
+            "[scene] tables) and flags combine, flags winning; unknown keys are errors. Running "
+            "the same command again resumes from the last checkpoint in --out."
+        ),
+        formatter_class=formatter(),
+    )
+    parser.add_argument("--config", type=Path, help="TOML file with the run configuration")
+    parser.add_argument("--radius-um", type=float, help="robot radius a in µm (default 1.4)")
+    parser.add_argument("--speed-bl", type=float,
+                        help="swim speed in body lengths per second (default 2.5)")
+    parser.add_argument("--population", type=int, help="independent trainings (default 30)")
+    parser.add_argument("--episodes", type=int, help="episodes per training (default 10000)")
+    parser.add_argument("--seed", type=int, help="root seed (default 0)")
+    parser.add_argument("--geometry", help="'default' or a binarised image (default: default)")
+    parser.add_argument("--flow", help="flow.h5 from 'capillary lbm solve' (default: solved, cached)")
+    add_arch_argument(parser)
+    parser.add_argument("--threads", type=int, help="CPU threads for Taichi and torch")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--out", type=Path, required=True, help="run folder (runs/NAME)")
+    parser.set_defaults(func=run)
+
+
+def resolve_config(args: argparse.Namespace):
+    """TrainConfig from the config file and the flags (flags win)."""
+    from taichi_capillary.config import from_mapping
+    from taichi_capillary.training import TrainConfig
+
+    values: dict = {}
+    if args.config is not None:
+        if not args.config.exists():
+            raise FileNotFoundError(f"config file {args.config} does not exist")
+        with args.config.open("rb") as handle:
+            values = tomllib.load(handle)
+    task = dict(values.pop("task", {}))
+    scene = dict(values.pop("scene", {}))
+    if args.radius_um is not None:
+        task["radius_um"] = args.radius_um
+    if args.speed_bl is not None:
+        task["speed_bl_per_s"] = args.speed_bl
+    if args.geometry is not None:
+        scene["geometry"] = args.geometry
+    if args.flow is not None:
+        scene["flow"] = args.flow
+    return from_mapping(TrainConfig, {**values, "task": task, "scene": scene},
+                        population=args.population, episodes=args.episodes, seed=args.seed)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from taichi_capillary.runtime import init_taichi, torch_device
+    from taichi_capillary.scene import build_scene
+    from taichi_capillary.training import Trainer
+
+    config = resolve_config(args)
+    init_taichi(args.arch, threads=args.threads)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    scene = build_scene(config.scene, arch=args.arch, progress=not args.no_progress)
+    trainer = Trainer(config, args.out, scene, device=torch_device())
+    trainer.train(progress=not args.no_progress)
+    best = trainer.best
+    print(f"trained {config.population} members for {trainer.episode} episodes -> {args.out}")
+    print(f"best episode reward: mean {float(best.mean()):.4g}, max {float(best.max()):.4g}")
+    return 0

@@ -1,0 +1,91 @@
+"""Glue between the ``deploy``/``demo`` commands and the deployment runner."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from taichi_capillary.config import from_mapping
+from taichi_capillary.deployment.policies import (
+    LearnedPolicy,
+    RandomPolicy,
+    RunAndRotatePolicy,
+    load_checkpoints,
+)
+from taichi_capillary.deployment.runner import (
+    DeployConfig,
+    check_transfer,
+    deploy_policy,
+    write_outputs,
+)
+from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
+from taichi_capillary.scene import Scene, SceneConfig
+
+
+def engine_factory(scene: Scene, device: str):
+    from taichi_capillary.training import make_engine
+
+    return lambda task, n_envs: make_engine(scene, task, n_envs, device)
+
+
+def run_checkpoints(run: Path) -> list[Path]:
+    paths = sorted((Path(run) / "checkpoints").glob("member_*.pt"))
+    if not paths:
+        raise FileNotFoundError(f"{run} has no checkpoints/member_*.pt: is it a training run "
+                                f"folder, and has it finished at least one episode?")
+    return paths
+
+
+def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: DeployConfig,
+                  device: str, out: Path, progress: bool = True) -> dict[str, Any]:
+    """Deploy each group ({"policy", "names"}) and write the outputs."""
+    factory = engine_factory(scene, device)
+    results = {}
+    for group, spec in groups.items():
+        results[group] = deploy_policy(spec["policy"], group, len(spec["names"]), scene, config,
+                                       factory, progress=progress)
+    return write_outputs(out, results, config, scene, groups)
+
+
+def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    from taichi_capillary.runtime import init_taichi, torch_device
+    from taichi_capillary.scene import build_scene
+
+    payloads, model = [], None
+    if args.run is not None or args.checkpoint is not None:
+        paths = run_checkpoints(args.run) if args.run is not None else [args.checkpoint]
+        model, payloads = load_checkpoints(paths)
+    trained = payloads[0]["config"] if payloads else None
+    task_values = dict(trained["task"]) if trained else {}
+    task_values.update({k: v for k, v in {"radius_um": args.radius_um,
+                                          "speed_bl_per_s": args.speed_bl,
+                                          "n_robots": args.robots}.items() if v is not None})
+    task = from_mapping(ChemotaxisConfig, task_values)
+    scene_values = dict(trained["scene"]) if trained else {}
+    if args.geometry is not None:
+        scene_values["geometry"] = args.geometry
+    if args.flow is not None:
+        scene_values["flow"] = args.flow
+    scene_config = from_mapping(SceneConfig, scene_values)
+    config = DeployConfig(duration_s=args.duration_s, repeats=args.repeats,
+                          record_every_s=args.record_every_s, seed=args.seed, task=task)
+    init_taichi(args.arch, threads=args.threads)
+    scene = build_scene(scene_config, arch=args.arch, progress=not args.no_progress)
+    if payloads:
+        check_transfer(payloads, task, scene, args.transfer)
+        names = [f"member_{int(p['member']):03d}" for p in payloads]
+        groups = {"learned": {"policy": LearnedPolicy(model, config.repeats, args.seed, names),
+                              "names": names}}
+    elif args.policy == "random":
+        groups = {"random": {"policy": RandomPolicy(args.seed), "names": ["random"]}}
+    else:
+        groups = {"run-and-rotate": {"policy": RunAndRotatePolicy(),
+                                     "names": ["run-and-rotate"]}}
+    return deploy_groups(groups, scene, config, torch_device(), Path(args.out),
+                         progress=not args.no_progress)
+
+
+def replace_task(config: DeployConfig, **changes: Any) -> DeployConfig:
+    return dataclasses.replace(config, task=dataclasses.replace(config.task, **changes))

@@ -1,0 +1,221 @@
+"""The chemotaxis task of SPEC section 6 on the batched particle engine.
+
+Each of the ``n_envs`` environments holds ``n_robots`` robots (plus passive red blood cells) in
+one capillary bed. Every decision (0.1 s = 50 engine steps) each robot observes the change of
+the chemical field along its own path, o = w·[f(r_t) − f(r_{t−Δt})], and is rewarded with
+max(0, o). Actions: 0 translate, 1 rotate counter-clockwise, 2 rotate clockwise, 3 idle.
+
+Episodes are 40 decisions long and end in ``truncated = True`` for every robot, but the physical
+system is *not* reset at episode ends (the trainer bootstraps the last value). A system is
+reset (new random start) only after ``reset_every_episodes`` uninterrupted episodes, or when
+``drift_reset_robots`` robots have drifted below the unwrapped height
+``drift_threshold_fraction × drift_reference_height_um``; both rules are checked at episode ends,
+and ``info["system_reset"]`` says which environments were reset. ``terminated`` is always False:
+the task has no terminal state. This is Gymnasium's vector-env API with the environment
+handling its own resets (``metadata["autoreset_mode"] = "disabled"``: callers never reset
+individual environments themselves).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from taichi_capillary.config import require
+
+ACTION_NAMES = ("translate", "rotate_ccw", "rotate_cw", "idle")
+
+
+@dataclass(frozen=True)
+class ChemotaxisConfig:
+    """The chemotaxis task (defaults: the paper's training setup)."""
+
+    n_robots: int = 10
+    """Robots per environment; they share one policy."""
+    radius_um: float = 1.4
+    """Robot radius a."""
+    speed_bl_per_s: float = 2.5
+    """Swim speed in body lengths (2a) per second."""
+    flow_scale: float = 0.1
+    """Mean flow speed as a fraction of the robots' swim speed."""
+    decision_interval_s: float = 0.1
+    """Time between decisions (Δt); a whole number of engine steps."""
+    observation_weight: float = 100.0
+    """w in o = w·Δf."""
+    concentration_scale: float = 1.0
+    """Multiplies f = 1/d_s (d_s in µm) before the observation; 1 keeps f in 1/µm."""
+    decisions_per_episode: int = 40
+    """Decisions per episode (40 × 0.1 s = 4 s)."""
+    reset_every_episodes: int = 1000
+    """A system is reset after this many uninterrupted episodes."""
+    drift_threshold_fraction: float = -0.4
+    """Drift rule threshold as a multiple of ``drift_reference_height_um`` (unwrapped y)."""
+    drift_reference_height_um: float = 184.0
+    """Reference height of the drift rule (paper: −0.4 × 184 µm)."""
+    drift_reset_robots: int = 2
+    """A system is reset when this many robots are below the drift threshold."""
+    source_um: tuple[float, float] = (119.0, 175.0)
+    """Chemical source used for distances in ``info`` (the field itself is precomputed)."""
+    system: dict[str, Any] = field(default_factory=dict)
+    """Extra options for the particle engine's SystemConfig (e.g. rbc_area_fraction, dt_s)."""
+
+    def __post_init__(self) -> None:
+        require(self.n_robots >= 1, "n_robots must be at least 1")
+        require(self.radius_um > 0, "radius_um must be positive")
+        require(self.speed_bl_per_s >= 0, "speed_bl_per_s must be non-negative")
+        require(self.flow_scale >= 0, "flow_scale must be non-negative")
+        require(self.decision_interval_s > 0, "decision_interval_s must be positive")
+        require(self.decisions_per_episode >= 1, "decisions_per_episode must be at least 1")
+        require(self.reset_every_episodes >= 1, "reset_every_episodes must be at least 1")
+        require(self.drift_reset_robots >= 1, "drift_reset_robots must be at least 1")
+
+    @property
+    def drift_threshold_um(self) -> float:
+        return self.drift_threshold_fraction * self.drift_reference_height_um
+
+
+def env_seeds(seed: int, n_envs: int) -> torch.Tensor:
+    """Independent 63-bit seeds for ``n_envs`` environments derived from one seed."""
+    states = [
+        int(np.random.SeedSequence([int(seed), k]).generate_state(2, np.uint32).astype(np.uint64)
+            .dot([1, 1 << 32]) & ((1 << 63) - 1))
+        for k in range(n_envs)
+    ]
+    return torch.tensor(states, dtype=torch.int64)
+
+
+class ChemotaxisEnv:
+    """Batched chemotaxis environments sharing one geometry, flow and chemical field.
+
+    Args:
+        engine: a ``ParticleEngine`` with ``n_envs`` environments whose first ``n_robots``
+            particles are robots.
+        config: the task.
+        height_um: domain height (for minimum-image distances).
+    """
+
+    metadata = {"autoreset_mode": "disabled"}
+
+    def __init__(self, engine: Any, config: ChemotaxisConfig, height_um: float) -> None:
+        self.engine = engine
+        self.config = config
+        self.height_um = float(height_um)
+        self.n_envs = int(engine.n_envs)
+        self.n_robots = config.n_robots
+        self.device = torch.device(engine.device)
+        steps = config.decision_interval_s / engine.config.dt_s
+        require(abs(steps - round(steps)) < 1e-6,
+                f"decision_interval_s ({config.decision_interval_s}) must be a whole number of "
+                f"engine steps (dt_s = {engine.config.dt_s})")
+        self.steps_per_decision = int(round(steps))
+        shape = (self.n_envs, self.n_robots)
+        self._previous = torch.zeros(shape, dtype=torch.float32, device=self.device)
+        self.decision = 0
+        self.episodes_since_reset = torch.zeros(self.n_envs, dtype=torch.int64,
+                                                device=self.device)
+        self.system_resets = torch.zeros(self.n_envs, dtype=torch.int64, device=self.device)
+        self.single_observation_shape = (1,)
+        self.n_actions = len(ACTION_NAMES)
+
+    # -- parameters -----------------------------------------------------------------------
+    def set_parameters(
+        self,
+        seeds: torch.Tensor,
+        radius_um: torch.Tensor | float | None = None,
+        speed_bl_per_s: torch.Tensor | float | None = None,
+        flow_scale: torch.Tensor | float | None = None,
+    ) -> None:
+        """Per-environment robot radius, swim speed, flow scale and seed (defaults: config)."""
+
+        def column(value: torch.Tensor | float | None, default: float) -> torch.Tensor:
+            value = default if value is None else value
+            return torch.as_tensor(value, dtype=torch.float32).expand(self.n_envs).clone()
+
+        self.engine.set_env_parameters(
+            radius_um=column(radius_um, self.config.radius_um),
+            speed_bl_per_s=column(speed_bl_per_s, self.config.speed_bl_per_s),
+            flow_scale=column(flow_scale, self.config.flow_scale),
+            seed=torch.as_tensor(seeds, dtype=torch.int64).reshape(self.n_envs).clone(),
+        )
+
+    # -- Gymnasium-style API ----------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Reset every environment; ``seed`` derives per-environment seeds (see ``env_seeds``)."""
+        if seed is not None:
+            self.set_parameters(env_seeds(seed, self.n_envs))
+        self.engine.reset(None)
+        self._previous.copy_(self._concentration())
+        self.decision = 0
+        self.episodes_since_reset.zero_()
+        self.system_resets.zero_()
+        observation = torch.zeros(self.n_envs, self.n_robots, 1, device=self.device)
+        return observation, {"system_reset": torch.ones(self.n_envs, dtype=torch.bool,
+                                                        device=self.device)}
+
+    def step(self, actions: torch.Tensor):
+        """Advance every environment by one decision interval under ``actions`` [envs, robots]."""
+        actions = torch.as_tensor(actions, device=self.device)
+        if actions.shape != (self.n_envs, self.n_robots):
+            raise ValueError(f"actions must have shape {(self.n_envs, self.n_robots)}, "
+                             f"got {tuple(actions.shape)}")
+        if actions.numel() and (int(actions.min()) < 0 or int(actions.max()) >= self.n_actions):
+            raise ValueError(f"actions must be integers in [0, {self.n_actions})")
+        self.engine.advance(actions.to(torch.int32).contiguous(), self.steps_per_decision)
+        current = self._concentration()
+        observation = (self.config.observation_weight * (current - self._previous)).unsqueeze(-1)
+        self._previous.copy_(current)
+        reward = observation.squeeze(-1).clamp(min=0.0)
+        self.decision += 1
+        episode_end = self.decision % self.config.decisions_per_episode == 0
+        terminated = torch.zeros(self.n_envs, self.n_robots, dtype=torch.bool, device=self.device)
+        truncated = torch.full_like(terminated, episode_end)
+        reset_mask = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
+        if episode_end:
+            reset_mask = self._apply_reset_rules()
+        return observation, reward, terminated, truncated, {"system_reset": reset_mask}
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _concentration(self) -> torch.Tensor:
+        return self.config.concentration_scale * self.engine.robot_concentration().to(
+            torch.float32)
+
+    def _apply_reset_rules(self) -> torch.Tensor:
+        self.episodes_since_reset += 1
+        y = self.engine.y_unwrapped_um[:, : self.n_robots]
+        drifted = (y < self.config.drift_threshold_um).sum(dim=1) >= self.config.drift_reset_robots
+        mask = drifted | (self.episodes_since_reset >= self.config.reset_every_episodes)
+        if bool(mask.any()):
+            self.engine.reset(mask)
+            fresh = self._concentration()
+            self._previous[mask] = fresh[mask]
+            self.episodes_since_reset[mask] = 0
+            self.system_resets[mask] += 1
+        return mask
+
+    def robot_distance_um(self) -> torch.Tensor:
+        """Robot-source distance [envs, robots] with the minimum image in y."""
+        position = self.engine.position_um[:, : self.n_robots].to(torch.float64)
+        dx = position[..., 0] - self.config.source_um[0]
+        dy = position[..., 1] - self.config.source_um[1]
+        dy = dy - self.height_um * torch.round(dy / self.height_um)
+        return torch.hypot(dx, dy)
+
+    # -- state for resuming ---------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "engine": self.engine.state_dict(),
+            "previous": self._previous.clone(),
+            "decision": self.decision,
+            "episodes_since_reset": self.episodes_since_reset.clone(),
+            "system_resets": self.system_resets.clone(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.engine.load_state_dict(state["engine"])
+        self._previous.copy_(state["previous"])
+        self.decision = int(state["decision"])
+        self.episodes_since_reset.copy_(state["episodes_since_reset"])
+        self.system_resets.copy_(state["system_resets"])

@@ -1,0 +1,80 @@
+"""Plots of deployment results, drawn from ``deploy.h5`` only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_deployment(folder: str | Path) -> list[Path]:
+    """Draw ``trajectories.png`` and ``distance.png`` into ``folder`` from its deploy.h5."""
+    folder = Path(folder)
+    path = folder / "deploy.h5"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist: run 'capillary deploy --out {folder}'")
+    plt = _pyplot()
+    with h5py.File(path, "r") as handle:
+        mask = handle["mask"][...]
+        speed = handle["flow_speed"][...]
+        dx = float(handle.attrs["dx_um"])
+        source = np.asarray(handle.attrs["source_um"], dtype=float)
+        groups = {name: {key: handle[name][key][...] for key in handle[name]}
+                  for name in handle if isinstance(handle[name], h5py.Group)}
+    height, width = mask.shape[0] * dx, mask.shape[1] * dx
+    written = []
+
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 4.2), squeeze=False)
+    shown = np.where(mask > 0, speed, np.nan)
+    for ax, (name, data) in zip(axes[0], groups.items(), strict=True):
+        image = ax.imshow(shown, origin="lower", extent=(0, width, 0, height), cmap="Blues",
+                          interpolation="nearest")
+        ax.set_facecolor("0.25")
+        trajectory = data["trajectory_um"]  # [frame, env, robot, 2], y unwrapped
+        env0 = trajectory[:, 0]
+        for robot in range(env0.shape[1]):
+            x = env0[:, robot, 0]
+            y = np.mod(env0[:, robot, 1], height)
+            jumps = np.nonzero(np.abs(np.diff(y)) > height / 2)[0] + 1
+            for xs, ys in zip(np.split(x, jumps), np.split(y, jumps), strict=True):
+                ax.plot(xs, ys, lw=0.7)
+        ax.plot(*source, marker="*", color="gold", markersize=12, markeredgecolor="k")
+        ax.add_patch(plt.Circle(tuple(source), 20.0, fill=False, color="gold", ls="--"))
+        ax.set_title(f"{name}: robots of one deployment")
+        ax.set_xlabel("x (µm)")
+        ax.set_ylabel("y (µm)")
+    fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="flow speed / mean speed")
+    out = folder / "trajectories.png"
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    written.append(out)
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.0))
+    for name, data in groups.items():
+        time_min = data["time_s"] / 60.0
+        mean = data["mean_distance_um"]  # [frame, env]
+        line = ax.plot(time_min, mean.mean(axis=1), lw=1.6, label=name)[0]
+        if mean.shape[1] > 1:
+            ax.fill_between(time_min, mean.min(axis=1), mean.max(axis=1), alpha=0.15,
+                            color=line.get_color())
+    ax.axhline(20.0, color="k", ls=":", lw=1, label="20 µm")
+    ax.set_xlabel("time (min)")
+    ax.set_ylabel("mean robot–source distance (µm)")
+    ax.legend()
+    ax.set_title("distance to the source (mean over robots; band: range over deployments)")
+    fig.tight_layout()
+    out = folder / "distance.png"
+    fig.savefig(out, dpi=130)
+    plt.close(fig)
+    written.append(out)
+    return written

@@ -1,0 +1,100 @@
+"""A scene: geometry, steady flow and chemical field, built once and cached.
+
+Training, deployment and the demo all need the same three static inputs. Solving the flow is
+the slow part (tens of seconds on a laptop), so solved flows are cached on disk, keyed by the
+geometry's pixels and every solver setting that changes the answer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from taichi_capillary.config import require, to_dict
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Where the geometry, flow and chemical field come from."""
+
+    geometry: str = "default"
+    """"default" for the built-in bed, or the path of a binarised image."""
+    flow: str | None = None
+    """Path of a ``flow.h5`` from ``capillary lbm solve``; None solves it (cached)."""
+    depth_um: float | None = 7.94
+    """Slab depth for the LB depth-friction term when the flow is solved here; None = pure 2-D."""
+    sources_um: tuple[tuple[float, float], ...] = ((119.0, 175.0),)
+    """Chemical sources (x, y) in µm."""
+    upscale: int = 4
+    """Fine-grid factor of the chemical field."""
+    combine: str = "sum"
+    """How several sources combine: "sum" of 1/d_k or "nearest"."""
+
+    def __post_init__(self) -> None:
+        require(self.upscale >= 1, "upscale must be a positive integer")
+        require(self.combine in ("sum", "nearest"), "combine must be 'sum' or 'nearest'")
+        require(len(self.sources_um) >= 1, "at least one chemical source is needed")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """Static inputs of a simulation."""
+
+    geometry: Any
+    flow: Any
+    field: Any
+    config: SceneConfig
+
+
+def cache_dir() -> Path:
+    """Cache folder: $TAICHI_CAPILLARY_CACHE, else ~/.cache/taichi-capillary."""
+    root = os.environ.get("TAICHI_CAPILLARY_CACHE") or Path.home() / ".cache" / "taichi-capillary"
+    return Path(root)
+
+
+def flow_cache_key(geometry: Any, solver_settings: dict[str, Any]) -> str:
+    digest = hashlib.sha256(geometry.mask.tobytes())
+    digest.update(json.dumps([list(geometry.mask.shape), geometry.dx_um, solver_settings],
+                             sort_keys=True).encode())
+    return digest.hexdigest()[:16]
+
+
+def cached_flow(geometry: Any, depth_um: float | None, arch: str = "auto",
+                progress: bool = True) -> Any:
+    """The default steady flow of ``geometry``, solved once and then read from the cache."""
+    from taichi_capillary.flow import load_flow, save_flow, solve_flow
+
+    settings = {"depth_um": depth_um, "precision": "f64", "solver": "default"}
+    path = cache_dir() / f"flow-{flow_cache_key(geometry, settings)}.h5"
+    if path.exists():
+        return load_flow(path)
+    flow = solve_flow(geometry, depth_um=depth_um, precision="f64", arch=arch, progress=progress)
+    save_flow(path, flow, {"geometry": geometry.name, **settings})
+    return flow
+
+
+def build_scene(config: SceneConfig = SceneConfig(), arch: str = "auto",
+                progress: bool = True) -> Scene:
+    """Load or build the geometry, the flow (cached) and the chemical field."""
+    from taichi_capillary.field import FieldConfig, compute_field
+    from taichi_capillary.flow import load_flow
+    from taichi_capillary.geometry import Geometry, resolve_geometry
+
+    if config.flow is not None:
+        flow = load_flow(config.flow)
+        geometry = Geometry(flow.mask.astype("uint8"), float(flow.dx_um), name=str(config.flow))
+    else:
+        geometry = resolve_geometry(None if config.geometry == "default" else config.geometry)
+        flow = cached_flow(geometry, config.depth_um, arch=arch, progress=progress)
+    field = compute_field(geometry, FieldConfig(sources_um=tuple(config.sources_um),
+                                                upscale=config.upscale, combine=config.combine))
+    return Scene(geometry=geometry, flow=flow, field=field, config=config)
+
+
+def describe(scene: Scene) -> dict[str, Any]:
+    return {"scene": to_dict(scene.config), "geometry": scene.geometry.name,
+            "dx_um": scene.geometry.dx_um, "shape": list(scene.geometry.mask.shape)}

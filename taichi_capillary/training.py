@@ -1,0 +1,308 @@
+"""Training a population of independent PPO agents on the chemotaxis task (SPEC sections 6, 9).
+
+Member k of a population of P has its own networks, optimiser state, seed and environment(s);
+all members advance in one batched engine and one batched PPO update per episode. A run is a
+folder:
+
+    config.json           resolved configuration, member seeds, code and package versions
+    metrics.csv           one row per (episode, member): reward, entropy, KL, clip fraction, ...
+    checkpoints/member_KKK.pt   best-reward checkpoint per member (state_dict + config)
+    state/train_state.pt  everything needed to resume (model, optimiser, env, RNG, episode)
+    COMPLETE              written when all episodes are done
+
+Starting the same command again continues from ``state/train_state.pt``: metrics rows written
+after that checkpoint are dropped and recomputed (the run is deterministic, so they come out
+the same), so the history stays continuous and nothing that was checkpointed is lost.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from rl import PopulationActorCritic, PPOConfig, Rollout, make_optimiser, ppo_update
+from rl.sampling import ACTION_STREAM, derive_seed
+from taichi_capillary.config import ConfigError, require, to_dict
+from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
+from taichi_capillary.io import atomic_path, code_version, write_json
+from taichi_capillary.scene import Scene, SceneConfig
+
+METRIC_FIELDS = (
+    "episode", "member", "reward", "reward_per_robot", "best_reward", "policy_loss",
+    "value_loss", "entropy", "approx_kl", "clip_fraction", "explained_variance",
+    "system_resets", "simulation_s", "learning_s",
+)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A population training run."""
+
+    population: int = 30
+    """Number of independent trainings (members) run together."""
+    episodes: int = 10000
+    """Episodes per member (one PPO update per episode)."""
+    seed: int = 0
+    """Root seed; member k's seed is derived from (seed, k)."""
+    envs_per_member: int = 1
+    """Environments pooled into each member's updates (paper: 1)."""
+    checkpoint_every_episodes: int = 50
+    """Resume state is written every this many episodes (and at the end)."""
+    task: ChemotaxisConfig = field(default_factory=ChemotaxisConfig)
+    """The chemotaxis task (robot size, speed, rewards, reset rules)."""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyper-parameters."""
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    """Geometry, flow and chemical field."""
+
+    def __post_init__(self) -> None:
+        require(self.population >= 1, "population must be at least 1")
+        require(self.episodes >= 1, "episodes must be at least 1")
+        require(self.envs_per_member >= 1, "envs_per_member must be at least 1")
+        require(self.checkpoint_every_episodes >= 1, "checkpoint_every_episodes must be >= 1")
+
+    def member_seeds(self) -> list[int]:
+        return [int(np.random.SeedSequence([self.seed, k]).generate_state(1)[0])
+                for k in range(self.population)]
+
+
+def make_engine(scene: Scene, task: ChemotaxisConfig, n_envs: int, device: str) -> Any:
+    """The particle engine for ``n_envs`` chemotaxis environments in ``scene``."""
+    from taichi_capillary.config import from_mapping
+    from taichi_capillary.particles import ParticleEngine, SystemConfig
+
+    system = from_mapping(SystemConfig, dict(task.system), n_robots=task.n_robots)
+    return ParticleEngine(system, scene.geometry, scene.flow, scene.field, n_envs=n_envs,
+                          device=device)
+
+
+def _versions() -> dict[str, str]:
+    import taichi
+
+    return {"python": platform.python_version(), "torch": torch.__version__,
+            "taichi": ".".join(map(str, taichi.__version__)), "numpy": np.__version__,
+            "code": code_version(), "platform": platform.platform()}
+
+
+class Trainer:
+    """Runs (or resumes) one population training into a run folder."""
+
+    def __init__(self, config: TrainConfig, out: str | Path, scene: Scene, device: str = "cpu"):
+        self.config = config
+        self.out = Path(out)
+        self.scene = scene
+        self.device = device
+        population, per_member = config.population, config.envs_per_member
+        self.n_envs = population * per_member
+        self.seeds = config.member_seeds()
+        engine = make_engine(scene, config.task, self.n_envs, device)
+        self.env = ChemotaxisEnv(engine, config.task, scene.geometry.height_um)
+        env_seed_rows = [env_seeds(s, per_member) for s in self.seeds]
+        self.env.set_parameters(seeds=torch.cat(env_seed_rows))
+        self.model = PopulationActorCritic(population=population, observation_dim=1,
+                                           n_actions=self.env.n_actions,
+                                           hidden=config.ppo.hidden, seeds=self.seeds)
+        self.optimiser = make_optimiser(self.model, config.ppo)
+        self.action_generator = torch.Generator().manual_seed(derive_seed(config.seed,
+                                                                          ACTION_STREAM))
+        self.update_generator = torch.Generator().manual_seed(derive_seed(config.seed, 99))
+        self.best = torch.full((population,), -float("inf"), dtype=torch.float64)
+        self.episode = 0
+        self.observation: torch.Tensor | None = None
+
+    # -- run folder -------------------------------------------------------------------------
+    @property
+    def state_path(self) -> Path:
+        return self.out / "state" / "train_state.pt"
+
+    @property
+    def metrics_path(self) -> Path:
+        return self.out / "metrics.csv"
+
+    def run_record(self) -> dict[str, Any]:
+        return {"config": to_dict(self.config), "member_seeds": self.seeds,
+                "geometry": self.scene.geometry.name, "versions": _versions(),
+                "device": self.device, "torch_threads": torch.get_num_threads()}
+
+    def prepare(self) -> None:
+        """Create the folder, or check it belongs to this configuration and load its state."""
+        config_path = self.out / "config.json"
+        if config_path.exists():
+            saved = json.loads(config_path.read_text())
+            if saved.get("config") != json.loads(json.dumps(to_dict(self.config))):
+                raise ConfigError(
+                    f"{self.out} holds a run with a different configuration; use another --out "
+                    f"or the same options as before (see {config_path})")
+            if self.state_path.exists():
+                self._load_state()
+                return
+        else:
+            self.out.mkdir(parents=True, exist_ok=True)
+            write_json(config_path, self.run_record())
+        self.observation, _ = self.env.reset()
+        self._truncate_metrics(0)
+
+    def _truncate_metrics(self, episode: int) -> None:
+        rows = []
+        if self.metrics_path.exists():
+            with self.metrics_path.open(newline="") as handle:
+                rows = [r for r in csv.DictReader(handle) if int(r["episode"]) < episode]
+        with atomic_path(self.metrics_path) as tmp, tmp.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    def _save_state(self) -> None:
+        state = {
+            "episode": self.episode,
+            "model": self.model.state_dict(),
+            "optimiser": self.optimiser.state_dict(),
+            "env": self.env.state_dict(),
+            "observation": self.observation,
+            "best": self.best,
+            "action_generator": self.action_generator.get_state(),
+            "update_generator": self.update_generator.get_state(),
+        }
+        self.state_path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(self.state_path) as tmp:
+            torch.save(state, tmp)
+
+    def _load_state(self) -> None:
+        state = torch.load(self.state_path, map_location=self.device, weights_only=False)
+        self.episode = int(state["episode"])
+        self.model.load_state_dict(state["model"])
+        self.optimiser.load_state_dict(state["optimiser"])
+        self.env.load_state_dict(state["env"])
+        self.observation = state["observation"]
+        self.best = state["best"]
+        self.action_generator.set_state(state["action_generator"])
+        self.update_generator.set_state(state["update_generator"])
+        self._truncate_metrics(self.episode)
+
+    def _save_member(self, member: int, reward: float) -> None:
+        path = self.out / "checkpoints" / f"member_{member:03d}.pt"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {"state_dict": self.model.member_state_dict(member), "member": member,
+                   "seed": self.seeds[member], "episode": self.episode, "reward": reward,
+                   "config": to_dict(self.config), "geometry": self.scene.geometry.name,
+                   "geometry_hash": _mask_hash(self.scene.geometry.mask)}
+        with atomic_path(path) as tmp:
+            torch.save(payload, tmp)
+
+    # -- the loop ---------------------------------------------------------------------------
+    def run_episode(self) -> dict[str, torch.Tensor]:
+        """Collect one episode for every member, then update every member once."""
+        config, env = self.config, self.env
+        population = config.population
+        steps = config.task.decisions_per_episode
+        agents = config.envs_per_member * config.task.n_robots
+        observations, actions, log_probs, rewards, values = [], [], [], [], []
+        resets = torch.zeros(population, dtype=torch.int64)
+        simulation = learning = 0.0
+        for _ in range(steps):
+            tic = time.perf_counter()
+            member_obs = self.observation.reshape(population, agents, 1)
+            with torch.no_grad():
+                action, log_prob, value = self.model.act(member_obs, self.action_generator)
+            toc = time.perf_counter()
+            observation, reward, _, _, info = env.step(action.reshape(self.n_envs, -1))
+            simulation += time.perf_counter() - toc
+            learning += toc - tic
+            observations.append(member_obs)
+            actions.append(action)
+            log_probs.append(log_prob)
+            values.append(value)
+            rewards.append(reward.reshape(population, agents))
+            resets += info["system_reset"].reshape(population, -1).sum(dim=1).cpu()
+            self.observation = observation
+        tic = time.perf_counter()
+        with torch.no_grad():
+            last_value = self.model.critic(self.observation.reshape(population, agents, 1))
+        rollout = Rollout(observations=torch.stack(observations, 1),
+                          actions=torch.stack(actions, 1), log_probs=torch.stack(log_probs, 1),
+                          rewards=torch.stack(rewards, 1), values=torch.stack(values, 1),
+                          last_value=last_value)
+        metrics = ppo_update(self.model, self.optimiser, rollout, config.ppo,
+                             self.update_generator)
+        learning += time.perf_counter() - tic
+        episode_reward = rollout.rewards.sum(dim=(1, 2)).double() / config.envs_per_member
+        return {"reward": episode_reward.cpu(), "resets": resets,
+                "simulation_s": torch.tensor(simulation), "learning_s": torch.tensor(learning),
+                **{k: v.detach().cpu() for k, v in metrics.items()}}
+
+    def train(self, progress: bool = True, stop_after_episodes: int | None = None) -> Path:
+        """Run until all episodes are done (or ``stop_after_episodes`` more, for tests)."""
+        from tqdm import tqdm
+
+        self.prepare()
+        config = self.config
+        end = config.episodes if stop_after_episodes is None else min(
+            config.episodes, self.episode + stop_after_episodes)
+        bar = tqdm(total=config.episodes, initial=self.episode, disable=not progress,
+                   unit="episode", desc="training", dynamic_ncols=True)
+        with self.metrics_path.open("a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
+            while self.episode < end:
+                result = self.run_episode()
+                improved = result["reward"] > self.best
+                self.best = torch.where(improved, result["reward"], self.best)
+                for member in torch.nonzero(improved).flatten().tolist():
+                    self._save_member(member, float(result["reward"][member]))
+                writer.writerows(self._rows(result))
+                handle.flush()
+                self.episode += 1
+                if self.episode % config.checkpoint_every_episodes == 0 or self.episode == end:
+                    self._save_state()
+                bar.update(1)
+                bar.set_postfix(mean_reward=f"{float(result['reward'].mean()):.3g}")
+        bar.close()
+        if self.episode >= config.episodes:
+            (self.out / "COMPLETE").write_text(f"{self.episode} episodes\n")
+        return self.out
+
+    def _rows(self, result: dict[str, torch.Tensor]) -> list[dict[str, Any]]:
+        robots = self.config.task.n_robots
+        rows = []
+        for member in range(self.config.population):
+            row = {"episode": self.episode, "member": member,
+                   "reward": float(result["reward"][member]),
+                   "reward_per_robot": float(result["reward"][member]) / robots,
+                   "best_reward": float(self.best[member]),
+                   "system_resets": int(result["resets"][member]),
+                   "simulation_s": float(result["simulation_s"]),
+                   "learning_s": float(result["learning_s"])}
+            for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+                        "explained_variance"):
+                row[key] = float(result[key][member]) if key in result else float("nan")
+            rows.append(row)
+        return rows
+
+
+def _mask_hash(mask: np.ndarray) -> str:
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(mask, dtype=np.uint8).tobytes()).hexdigest()[:16]
+
+
+def read_metrics(run: str | Path) -> dict[str, np.ndarray]:
+    """metrics.csv as arrays [episode, member] per column."""
+    with (Path(run) / "metrics.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    if not rows:
+        return {}
+    episodes = max(int(r["episode"]) for r in rows) + 1
+    members = max(int(r["member"]) for r in rows) + 1
+    table = {key: np.full((episodes, members), np.nan) for key in METRIC_FIELDS[2:]}
+    for r in rows:
+        e, m = int(r["episode"]), int(r["member"])
+        for key in table:
+            table[key][e, m] = float(r[key])
+    return table
