@@ -29,7 +29,8 @@ def register(subparsers) -> None:
     parser.add_argument("--episodes", type=int, help="episodes per training (default 10000)")
     parser.add_argument("--seed", type=int, help="root seed (default 0)")
     parser.add_argument("--geometry", help="'default' or a binarised image (default: default)")
-    parser.add_argument("--flow", help="flow.h5 from 'capillary lbm solve' (default: solved, cached)")
+    parser.add_argument("--flow",
+                        help="flow.h5 from 'capillary lbm solve' (default: solved, cached)")
     add_arch_argument(parser)
     parser.add_argument("--threads", type=int, help="CPU threads for Taichi and torch")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")

@@ -1,1 +1,1 @@
-"""Deployment of trained or heuristic policies without learning, and its metrics (SPEC section 7)."""
+"""Deployment of policies without learning, and its metrics (SPEC section 7)."""

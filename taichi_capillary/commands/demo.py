@@ -1,0 +1,112 @@
+"""``capillary demo``: the whole study in miniature on the built-in capillary bed.
+
+Stages (each reused when an interrupted demo is started again):
+1. default bed and its steady flow (cached), the chemical field of the source (119, 175) µm;
+2. a population trained at a = 1.4 µm, 2.5 body lengths/s (resumable run folder);
+3. deployment of every learned member and of the random and run-and-rotate policies;
+4. a table of the metrics and the plots (flow map with trajectories, distance over time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from taichi_capillary.commands._common import add_arch_argument, formatter
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "demo",
+        help="the main job: flow, field, training, deployment and plots on the default bed",
+        description=__doc__.split("\n", 1)[1],
+        formatter_class=formatter(),
+    )
+    parser.add_argument("--population", type=int, default=8, help="members trained together")
+    parser.add_argument("--episodes", type=int, default=2000, help="episodes per member")
+    parser.add_argument("--deploy-duration-s", type=float, default=1200.0,
+                        help="simulated time of each deployment")
+    parser.add_argument("--seed", type=int, default=0, help="root seed")
+    add_arch_argument(parser)
+    parser.add_argument("--threads", type=int, help="CPU threads")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from taichi_capillary.commands.deploy import format_table
+    from taichi_capillary.deployment.policies import (
+        LearnedPolicy,
+        RandomPolicy,
+        RunAndRotatePolicy,
+        load_checkpoints,
+    )
+    from taichi_capillary.deployment.runner import DeployConfig
+    from taichi_capillary.deployment.service import deploy_groups, run_checkpoints
+    from taichi_capillary.io import to_json
+    from taichi_capillary.plotting import plot_deployment
+    from taichi_capillary.runtime import init_taichi, torch_device
+    from taichi_capillary.scene import SceneConfig, build_scene
+    from taichi_capillary.training import TrainConfig, Trainer
+
+    progress = not args.no_progress
+    started = time.perf_counter()
+    arch = init_taichi(args.arch, threads=args.threads)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    print(f"[1/4] scene: default bed, steady flow (cached), chemical field  (taichi {arch})")
+    scene = build_scene(SceneConfig(), arch=args.arch, progress=progress)
+    speed = np.linalg.norm(scene.flow.velocity, axis=-1)[scene.geometry.mask > 0]
+    print(f"      {scene.geometry.nx}x{scene.geometry.ny} px, fluid fraction "
+          f"{scene.geometry.fluid_fraction:.3f}, peak/mean speed {speed.max() / speed.mean():.2f}")
+
+    print(f"[2/4] training {args.population} members for {args.episodes} episodes "
+          f"(a = 1.4 um, 2.5 body lengths/s)")
+    train_config = TrainConfig(population=args.population, episodes=args.episodes,
+                               seed=args.seed)
+    trainer = Trainer(train_config, out / "train", scene, device=torch_device())
+    trainer.train(progress=progress)
+
+    print(f"[3/4] deploying learned members, random and run-and-rotate for "
+          f"{args.deploy_duration_s:.0f} s")
+    deploy_config = DeployConfig(duration_s=args.deploy_duration_s, seed=args.seed + 1,
+                                 task=train_config.task)
+    summary_path = out / "deploy" / "summary.json"
+    summary = None
+    if summary_path.exists():
+        saved = json.loads(summary_path.read_text())
+        from taichi_capillary.config import to_dict
+
+        if saved.get("config") == json.loads(to_json(to_dict(deploy_config))):
+            summary = saved
+            print("      reusing the completed deployment in", summary_path.parent)
+    if summary is None:
+        model, payloads = load_checkpoints(run_checkpoints(out / "train"))
+        names = [f"member_{int(p['member']):03d}" for p in payloads]
+        groups = {
+            "learned": {"policy": LearnedPolicy(model, 1, args.seed + 2, names), "names": names},
+            "random": {"policy": RandomPolicy(args.seed + 3), "names": ["random"]},
+            "run-and-rotate": {"policy": RunAndRotatePolicy(), "names": ["run-and-rotate"]},
+        }
+        summary = deploy_groups(groups, scene, deploy_config, torch_device(), out / "deploy",
+                                progress=progress)
+
+    print("[4/4] results")
+    print(format_table(summary))
+    for path in plot_deployment(out / "deploy"):
+        print(f"      wrote {path}")
+    groups = summary["groups"]
+    learned = groups["learned"]["mean_equilibrium_distance_um"]
+    random = groups["random"]["mean_equilibrium_distance_um"]
+    verdict = "beat" if learned < random else "did NOT beat"
+    print(f"learned policies {verdict} random: mean equilibrium distance {learned:.1f} um vs "
+          f"{random:.1f} um; learned success fraction {groups['learned']['success_fraction']:.2f}")
+    print(f"demo finished in {time.perf_counter() - started:.0f} s; results in {out}")
+    return 0
