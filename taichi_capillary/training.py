@@ -60,6 +60,8 @@ class TrainConfig:
     """The chemotaxis task (robot size, speed, rewards, reset rules)."""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO hyper-parameters."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Hidden layer widths of the actor and of the critic (paper: 2 x 128 ReLU)."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Geometry, flow and chemical field."""
 
@@ -109,7 +111,7 @@ class Trainer:
         self.env.set_parameters(seeds=torch.cat(env_seed_rows))
         self.model = PopulationActorCritic(population=population, observation_dim=1,
                                            n_actions=self.env.n_actions,
-                                           hidden=config.ppo.hidden, seeds=self.seeds)
+                                           hidden=config.hidden, seeds=self.seeds)
         self.optimiser = make_optimiser(self.model, config.ppo)
         self.action_generator = torch.Generator().manual_seed(derive_seed(config.seed,
                                                                           ACTION_STREAM))

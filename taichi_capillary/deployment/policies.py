@@ -77,7 +77,7 @@ def load_checkpoints(paths: list[Path]) -> tuple[Any, list[dict[str, Any]]]:
         if not Path(path).exists():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
         payloads.append(torch.load(path, map_location="cpu", weights_only=False))
-    hidden = tuple(payloads[0]["config"]["ppo"]["hidden"])
+    hidden = tuple(payloads[0]["config"]["hidden"])
     model = PopulationActorCritic(population=len(payloads), observation_dim=1,
                                   n_actions=len(ACTION_NAMES), hidden=hidden,
                                   seeds=[int(p["seed"]) for p in payloads])
