@@ -77,18 +77,32 @@ def cached_flow(geometry: Any, depth_um: float | None, arch: str = "auto",
     return flow
 
 
+def scene_geometry(config: SceneConfig) -> Any:
+    """The geometry of a scene, without solving its flow (cheap)."""
+    from taichi_capillary.geometry import Geometry, resolve_geometry
+
+    if config.flow is not None:
+        import h5py
+
+        if not Path(config.flow).exists():
+            raise FileNotFoundError(f"flow file {config.flow} does not exist; make one with "
+                                    f"'capillary lbm solve --out {config.flow}'")
+        with h5py.File(config.flow, "r") as handle:
+            return Geometry(handle["mask"][...].astype("uint8"), float(handle.attrs["dx_um"]),
+                            name=str(config.flow))
+    return resolve_geometry(None if config.geometry == "default" else config.geometry)
+
+
 def build_scene(config: SceneConfig = SceneConfig(), arch: str = "auto",
                 progress: bool = True) -> Scene:
     """Load or build the geometry, the flow (cached) and the chemical field."""
     from taichi_capillary.field import FieldConfig, compute_field
     from taichi_capillary.flow import load_flow
-    from taichi_capillary.geometry import Geometry, resolve_geometry
 
+    geometry = scene_geometry(config)
     if config.flow is not None:
         flow = load_flow(config.flow)
-        geometry = Geometry(flow.mask.astype("uint8"), float(flow.dx_um), name=str(config.flow))
     else:
-        geometry = resolve_geometry(None if config.geometry == "default" else config.geometry)
         flow = cached_flow(geometry, config.depth_um, arch=arch, progress=progress)
     field = compute_field(geometry, FieldConfig(sources_um=tuple(config.sources_um),
                                                 upscale=config.upscale, combine=config.combine))

@@ -50,12 +50,12 @@ def mask_hash(mask: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(mask, dtype=np.uint8).tobytes()).hexdigest()[:16]
 
 
-def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, scene: Scene,
+def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geometry: Any,
                    transfer: bool) -> None:
     """Refuse checkpoints trained for other robots or another geometry unless ``transfer``."""
     if transfer:
         return
-    geometry_hash = mask_hash(scene.geometry.mask)
+    geometry_hash = mask_hash(geometry.mask)
     for payload in payloads:
         trained = payload["config"]["task"]
         problems = []
@@ -65,7 +65,7 @@ def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, scene
         if payload.get("geometry_hash") not in (None, geometry_hash):
             problems.append(f"geometry: trained on {payload.get('geometry')!r} "
                             f"(hash {payload.get('geometry_hash')}), deploying on "
-                            f"{scene.geometry.name!r} (hash {geometry_hash})")
+                            f"{geometry.name!r} (hash {geometry_hash})")
         if problems:
             raise ConfigError(
                 f"checkpoint of member {payload.get('member')} does not match this deployment ("

@@ -51,7 +51,7 @@ def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: Deplo
 
 def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
     from taichi_capillary.runtime import init_taichi, torch_device
-    from taichi_capillary.scene import build_scene
+    from taichi_capillary.scene import build_scene, scene_geometry
 
     payloads, model = [], None
     if args.run is not None or args.checkpoint is not None:
@@ -71,10 +71,11 @@ def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
     scene_config = from_mapping(SceneConfig, scene_values)
     config = DeployConfig(duration_s=args.duration_s, repeats=args.repeats,
                           record_every_s=args.record_every_s, seed=args.seed, task=task)
+    if payloads:
+        check_transfer(payloads, task, scene_geometry(scene_config), args.transfer)
     init_taichi(args.arch, threads=args.threads)
     scene = build_scene(scene_config, arch=args.arch, progress=not args.no_progress)
     if payloads:
-        check_transfer(payloads, task, scene, args.transfer)
         names = [f"member_{int(p['member']):03d}" for p in payloads]
         groups = {"learned": {"policy": LearnedPolicy(model, config.repeats, args.seed, names),
                               "names": names}}

@@ -1,0 +1,114 @@
+"""The chemotaxis environment: rewards follow the gradient, reset rules fire, adapters comply."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
+from taichi_capillary.training import make_engine
+
+QUIET = {"rbc_count": 0}
+
+
+def _env(scene, n_envs: int = 1, **changes) -> ChemotaxisEnv:
+    config = dataclasses.replace(ChemotaxisConfig(system=dict(QUIET)), **changes)
+    env = ChemotaxisEnv(make_engine(scene, config, n_envs, "cpu"), config,
+                        scene.geometry.height_um)
+    env.set_parameters(seeds=env_seeds(11, n_envs))
+    env.reset()
+    return env
+
+
+def _place(env: ChemotaxisEnv, x_um: float, y_um: float, angle_rad: float) -> None:
+    engine = env.engine
+    engine.position_um[:, 0, 0] = x_um
+    engine.position_um[:, 0, 1] = y_um
+    engine.y_unwrapped_um[:, 0] = y_um
+    engine.orientation_rad[:, 0] = angle_rad
+    env._previous.copy_(env._concentration())
+
+
+@pytest.mark.parametrize(("angle", "approaching"), [(math.pi / 2, True), (-math.pi / 2, False)])
+def test_reward_is_positive_towards_the_source_and_zero_away(default_scene, taichi_cpu,
+                                                             angle: float,
+                                                             approaching: bool) -> None:
+    # The source (119, 175) um sits in the vertical feeder; start 25 um below it on its axis.
+    env = _env(default_scene, n_robots=1, flow_scale=0.0)
+    _place(env, 119.0, 150.0, angle)
+    total_reward, total_observation = 0.0, 0.0
+    for _ in range(5):
+        observation, reward, terminated, truncated, _ = env.step(torch.zeros(1, 1, dtype=torch.int64))
+        total_reward += float(reward.sum())
+        total_observation += float(observation.sum())
+        assert not bool(terminated.any())
+    if approaching:
+        assert total_reward > 0 and total_observation > 0
+    else:
+        assert total_reward == 0.0 and total_observation < 0
+
+
+def test_observation_is_weighted_change_of_the_field(default_scene, taichi_cpu) -> None:
+    env = _env(default_scene, n_robots=3)
+    before = env._concentration().clone()
+    observation, reward, *_ = env.step(torch.full((1, 3), 3, dtype=torch.int64))
+    after = env._concentration()
+    torch.testing.assert_close(observation[..., 0], 100.0 * (after - before))
+    torch.testing.assert_close(reward, observation[..., 0].clamp(min=0))
+
+
+def test_episode_end_truncates_without_moving_the_system(default_scene, taichi_cpu) -> None:
+    env = _env(default_scene, n_robots=2, decisions_per_episode=3)
+    idle = torch.full((1, 2), 3, dtype=torch.int64)
+    for step in range(1, 4):
+        _, _, _, truncated, info = env.step(idle)
+        assert bool(truncated.all()) == (step == 3)
+    assert not bool(info["system_reset"].any())
+
+
+def test_drift_rule_resets_only_envs_with_two_drifted_robots(default_scene, taichi_cpu) -> None:
+    env = _env(default_scene, n_envs=3, n_robots=3, decisions_per_episode=1)
+    threshold = env.config.drift_threshold_um
+    env.engine.y_unwrapped_um[0, :2] = threshold - 50.0   # two robots far below: reset
+    env.engine.y_unwrapped_um[1, :1] = threshold - 50.0   # one robot below: no reset
+    _, _, _, _, info = env.step(torch.full((3, 3), 3, dtype=torch.int64))
+    assert info["system_reset"].tolist() == [True, False, False]
+    assert float(env.engine.y_unwrapped_um[0, :3].min()) > 0.0  # fresh start in the upper half
+
+
+def test_system_resets_after_the_configured_number_of_episodes(default_scene, taichi_cpu) -> None:
+    env = _env(default_scene, n_robots=2, decisions_per_episode=2, reset_every_episodes=3)
+    idle = torch.full((1, 2), 3, dtype=torch.int64)
+    resets = []
+    for _ in range(12):
+        resets.append(bool(env.step(idle)[4]["system_reset"][0]))
+    assert [k for k, r in enumerate(resets) if r] == [5, 11]
+
+
+def test_bad_actions_are_rejected(default_scene, taichi_cpu) -> None:
+    env = _env(default_scene, n_robots=2)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(torch.zeros(1, 3, dtype=torch.int64))
+    with pytest.raises(ValueError, match="integers in"):
+        env.step(torch.full((1, 2), 4, dtype=torch.int64))
+
+
+def test_pettingzoo_parallel_api(default_scene, taichi_cpu) -> None:
+    from pettingzoo.test import parallel_api_test
+
+    from taichi_capillary.envs import ChemotaxisParallelEnv
+
+    config = ChemotaxisConfig(n_robots=3, decisions_per_episode=5, system=dict(QUIET))
+    parallel_api_test(ChemotaxisParallelEnv(default_scene, config), num_cycles=12)
+
+
+def test_gymnasium_env_checker(default_scene, taichi_cpu) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    from taichi_capillary.envs import ChemotaxisGymEnv
+
+    config = ChemotaxisConfig(decisions_per_episode=5, system=dict(QUIET))
+    check_env(ChemotaxisGymEnv(default_scene, config), skip_render_check=True)

@@ -1,0 +1,90 @@
+"""Population training: resumable with a continuous history, best-reward checkpoints, config."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+import torch
+
+from taichi_capillary.config import ConfigError
+from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
+from taichi_capillary.training import Trainer, TrainConfig, read_metrics
+
+
+def _config(**changes) -> TrainConfig:
+    task = ChemotaxisConfig(n_robots=3, decisions_per_episode=4, system={"rbc_count": 4})
+    values = {"population": 2, "episodes": 5, "seed": 3, "checkpoint_every_episodes": 2,
+              "task": task}
+    values.update(changes)
+    return TrainConfig(**values)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with (path / "metrics.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    for row in rows:  # wall-clock columns differ between runs
+        row.pop("simulation_s")
+        row.pop("learning_s")
+    return rows
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(default_scene, taichi_cpu, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("train") / "full"
+    Trainer(_config(), out, default_scene).train(progress=False)
+    return out
+
+
+def test_resumed_training_continues_the_same_history(uninterrupted, default_scene,
+                                                      tmp_path) -> None:
+    out = tmp_path / "resumed"
+    # Interrupt after 3 episodes: the resume state is from episode 2, so episode 2's metrics
+    # row is written but not covered by a checkpoint.
+    Trainer(_config(), out, default_scene).train(progress=False, stop_after_episodes=3)
+    assert len(_rows(out)) == 3 * 2
+    resumed = Trainer(_config(), out, default_scene)
+    resumed.train(progress=False)
+    assert resumed.episode == 5
+    assert _rows(out) == _rows(uninterrupted)
+    assert (out / "COMPLETE").exists()
+
+
+def test_best_checkpoint_holds_the_best_episode_of_each_member(uninterrupted) -> None:
+    table = read_metrics(uninterrupted)
+    for member in range(2):
+        payload = torch.load(uninterrupted / "checkpoints" / f"member_{member:03d}.pt",
+                             weights_only=False)
+        rewards = table["reward"][:, member]
+        assert payload["reward"] == pytest.approx(rewards.max())
+        assert payload["episode"] == int(rewards.argmax())
+        assert payload["config"]["task"]["radius_um"] == 1.4
+
+
+def test_members_learn_independently(uninterrupted) -> None:
+    table = read_metrics(uninterrupted)
+    assert table["reward"].shape == (5, 2)
+    assert not (table["reward"][:, 0] == table["reward"][:, 1]).all()
+
+
+def test_a_different_configuration_is_refused_in_the_same_folder(uninterrupted,
+                                                                 default_scene) -> None:
+    with pytest.raises(ConfigError, match="different configuration"):
+        Trainer(_config(seed=4), uninterrupted, default_scene).train(progress=False)
+
+
+def test_config_file_and_flags_combine_and_unknown_keys_fail(tmp_path) -> None:
+    from taichi_capillary.cli import build_parser
+    from taichi_capillary.commands.train import resolve_config
+
+    path = tmp_path / "run.toml"
+    path.write_text('episodes = 7\n[task]\nradius_um = 2.2\n[ppo]\nepochs = 4\n')
+    args = build_parser().parse_args(["train", "--config", str(path), "--speed-bl", "3",
+                                      "--out", str(tmp_path / "r")])
+    config = resolve_config(args)
+    assert (config.episodes, config.task.radius_um, config.task.speed_bl_per_s,
+            config.ppo.epochs) == (7, 2.2, 3.0, 4)
+    path.write_text('[task]\nradius = 2.2\n')
+    with pytest.raises(ConfigError, match="radius_um"):
+        resolve_config(args)
