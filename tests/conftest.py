@@ -11,3 +11,15 @@ def taichi_cpu():
     from taichi_capillary.runtime import init_taichi
 
     return init_taichi("cpu", threads=2)
+
+
+@pytest.fixture(scope="session")
+def default_scene(default_flow, taichi_cpu):
+    """The built-in bed with its default flow and the chemical field of the source (119, 175)."""
+    from taichi_capillary.field import FieldConfig, compute_field
+    from taichi_capillary.geometry import Geometry
+    from taichi_capillary.scene import Scene, SceneConfig
+
+    geometry = Geometry(default_flow.mask.astype("uint8"), float(default_flow.dx_um), "default")
+    field = compute_field(geometry, FieldConfig())
+    return Scene(geometry=geometry, flow=default_flow, field=field, config=SceneConfig())

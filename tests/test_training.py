@@ -10,7 +10,7 @@ import torch
 
 from taichi_capillary.config import ConfigError
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
-from taichi_capillary.training import Trainer, TrainConfig, read_metrics
+from taichi_capillary.training import TrainConfig, Trainer, read_metrics
 
 
 def _config(**changes) -> TrainConfig:
