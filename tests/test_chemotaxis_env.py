@@ -41,7 +41,8 @@ def test_reward_is_positive_towards_the_source_and_zero_away(default_scene, taic
     _place(env, 119.0, 150.0, angle)
     total_reward, total_observation = 0.0, 0.0
     for _ in range(5):
-        observation, reward, terminated, truncated, _ = env.step(torch.zeros(1, 1, dtype=torch.int64))
+        translate = torch.zeros(1, 1, dtype=torch.int64)
+        observation, reward, terminated, _, _ = env.step(translate)
         total_reward += float(reward.sum())
         total_observation += float(observation.sum())
         assert not bool(terminated.any())
