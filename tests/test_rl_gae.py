@@ -8,6 +8,15 @@ import torch
 from rl import compute_gae
 
 
+@pytest.fixture(autouse=True)
+def single_torch_thread():
+    """These networks are tiny: one thread is faster and immune to a busy second core."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def naive_gae(rewards, values, last_value, gamma, lam, terminated=None):
     """Scalar Python GAE of one trajectory (lists of floats), written from the definition."""
     steps = len(rewards)

@@ -19,6 +19,15 @@ from rl import (
 F64 = torch.float64
 
 
+@pytest.fixture(autouse=True)
+def single_torch_thread():
+    """These networks are tiny: one thread is faster and immune to a busy second core."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def hand_case():
     """One member, four samples chosen to hit every branch (clip = 0.2, delta = 1).
 

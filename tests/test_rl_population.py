@@ -1,0 +1,150 @@
+"""A population of trainings equals separate trainings with the same seeds, and is reproducible."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rl import (
+    ACTION_STREAM,
+    SHUFFLE_STREAM,
+    PopulationActorCritic,
+    PPOConfig,
+    Rollout,
+    make_optimiser,
+    member_generators,
+    ppo_update,
+)
+
+STEPS, BATCH, OBSERVATION_DIM, ACTIONS = 6, 5, 2, 3
+SCHEDULES = {
+    "full_batch_paper_default": PPOConfig(epochs=4),
+    "minibatched_clipped": PPOConfig(epochs=3, minibatches=4, max_grad_norm=0.3),
+    "minibatched_raw_advantages": PPOConfig(epochs=2, minibatches=3, normalize_advantages=False),
+}
+
+
+@pytest.fixture(autouse=True)
+def single_torch_thread():
+    """These networks are tiny: one thread is faster and immune to a busy second core."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def fixed_data(seed: int, updates: int, dtype: torch.dtype):
+    """Observations, actions and rewards of one member for ``updates`` updates, from its seed."""
+    generator = torch.Generator().manual_seed(1000 + seed)
+    shape = (updates, STEPS, BATCH)
+    return (
+        torch.randn(*shape, OBSERVATION_DIM, generator=generator, dtype=dtype),
+        torch.randint(0, ACTIONS, shape, generator=generator),
+        torch.randn(*shape, generator=generator, dtype=dtype),
+        torch.randn(updates, BATCH, OBSERVATION_DIM, generator=generator, dtype=dtype),
+    )
+
+
+def train_on_fixed_data(seeds, config, updates, dtype):
+    """``updates`` PPO updates of a population on fixed per-member data; the final state."""
+    model = PopulationActorCritic(len(seeds), OBSERVATION_DIM, ACTIONS, hidden=(16, 16),
+                                  seeds=seeds, dtype=dtype)
+    optimiser = make_optimiser(model, config)
+    shuffle = member_generators(seeds, SHUFFLE_STREAM)
+    data = [fixed_data(seed, updates, dtype) for seed in seeds]
+    history = []
+    for update in range(updates):
+        observations, actions, rewards, final = (
+            torch.stack([member[i][update] for member in data]) for i in range(4)
+        )
+        with torch.no_grad():
+            log_probs = torch.log_softmax(model.actor(observations), -1)
+            rollout = Rollout(
+                observations=observations, actions=actions,
+                log_probs=log_probs.gather(-1, actions[..., None]).squeeze(-1),
+                rewards=rewards, values=model.critic(observations),
+                last_value=model.critic(final),
+            )
+        history.append(ppo_update(model, optimiser, rollout, config, shuffle))
+    return model.state_dict(), history
+
+
+@pytest.mark.parametrize("schedule", sorted(SCHEDULES))
+@pytest.mark.parametrize(
+    ("dtype", "tolerance"), [(torch.float64, 1e-12), (torch.float32, 2e-5)], ids=["f64", "f32"]
+)
+def test_population_of_two_equals_two_separate_runs(schedule, dtype, tolerance):
+    config = SCHEDULES[schedule]
+    pair_state, pair_history = train_on_fixed_data([3, 7], config, updates=3, dtype=dtype)
+    for member, seed in enumerate([3, 7]):
+        alone_state, alone_history = train_on_fixed_data([seed], config, updates=3, dtype=dtype)
+        for name, value in alone_state.items():
+            torch.testing.assert_close(pair_state[name][member], value[0], rtol=tolerance,
+                                       atol=tolerance, msg=f"{schedule} {name}")
+        for pair_metrics, alone_metrics in zip(pair_history, alone_history, strict=True):
+            for name, value in alone_metrics.items():
+                torch.testing.assert_close(pair_metrics[name][member], value[0],
+                                           rtol=1e-4, atol=1e-5, equal_nan=True)
+    moved = pair_state["actor.weights.0"] - PopulationActorCritic(
+        2, OBSERVATION_DIM, ACTIONS, hidden=(16, 16), seeds=[3, 7], dtype=dtype
+    ).state_dict()["actor.weights.0"]
+    assert moved.abs().max() > 1e-3  # the updates did change the parameters
+
+
+def train_on_policy(seeds, config, updates):
+    """On-policy training in float64 on a toy task (reward 1 for action = sign of obs[0])."""
+    model = PopulationActorCritic(len(seeds), OBSERVATION_DIM, ACTIONS, hidden=(16, 16),
+                                  seeds=seeds, dtype=torch.float64)
+    optimiser = make_optimiser(model, config)
+    actions_rng = member_generators(seeds, ACTION_STREAM)
+    environment_rng = member_generators(seeds, 9)
+    shuffle = member_generators(seeds, SHUFFLE_STREAM)
+    rollout = Rollout.allocate(len(seeds), STEPS, BATCH, OBSERVATION_DIM, dtype=torch.float64)
+
+    def observe():
+        return torch.stack([torch.randn(BATCH, OBSERVATION_DIM, generator=g, dtype=torch.float64)
+                            for g in environment_rng])
+
+    observations = observe()
+    for _ in range(updates):
+        for step in range(STEPS):
+            actions, log_probs, values = model.act(observations, actions_rng)
+            rewards = (actions == (observations[..., 0] > 0).long()).double()
+            rollout.record(step, observations, actions, log_probs, values, rewards)
+            observations = observe()
+        rollout.record_last_value(model.critic(observations).detach())
+        ppo_update(model, optimiser, rollout, config, shuffle)
+    return model.state_dict()
+
+
+def test_on_policy_population_training_equals_separate_runs():
+    config = SCHEDULES["minibatched_clipped"]
+    pair = train_on_policy([3, 7], config, updates=3)
+    for member, seed in enumerate([3, 7]):
+        alone = train_on_policy([seed], config, updates=3)
+        for name, value in alone.items():
+            torch.testing.assert_close(pair[name][member], value[0], rtol=1e-12, atol=1e-12)
+
+
+def test_same_seed_gives_bitwise_identical_training_with_one_or_two_threads():
+    threads = torch.get_num_threads()
+    config = SCHEDULES["minibatched_clipped"]
+    try:
+        torch.set_num_threads(1)
+        one = train_on_fixed_data([3, 7], config, updates=2, dtype=torch.float32)[0]
+        torch.set_num_threads(2)
+        two = train_on_fixed_data([3, 7], config, updates=2, dtype=torch.float32)[0]
+        again = train_on_fixed_data([3, 7], config, updates=2, dtype=torch.float32)[0]
+    finally:
+        torch.set_num_threads(threads)
+    for name in one:
+        assert torch.equal(one[name], two[name]), name
+        assert torch.equal(two[name], again[name]), name
+
+
+def test_minibatching_without_generator_is_rejected_with_a_fix():
+    model = PopulationActorCritic(1, 1, 4, hidden=(8,), seeds=[0])
+    rollout = Rollout.allocate(1, 4, 2, 1)
+    config = PPOConfig(minibatches=2)
+    with pytest.raises(ValueError, match="member_generators"):
+        ppo_update(model, make_optimiser(model, config), rollout, config)
