@@ -1,0 +1,91 @@
+"""``capillary lbm solve``: the steady D2Q9 flow through a capillary bed, written to flow.h5."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from taichi_capillary.commands._common import add_arch_argument, add_group, formatter
+
+
+def _depth(text: str) -> float | None:
+    if text.lower() in ("none", "off", "2d"):
+        return None
+    try:
+        value = float(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(
+            f"--depth-um must be a positive number of µm or 'none', not {text!r}") from error
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"--depth-um must be positive or 'none', not {value}")
+    return value
+
+
+def register(subparsers) -> None:
+    _, group = add_group(subparsers, "lbm", "lattice-Boltzmann flow solver")
+    parser = group.add_parser(
+        "solve",
+        help="solve the steady flow through a geometry and write flow.h5",
+        description=(
+            "Solve the steady flow (D2Q9, TRT Lambda = 3/16, Guo forcing, half-way bounce-back, "
+            "periodic in y, body force along -y) until ||u(t) - u(t-100)|| / ||u(t)|| and the "
+            "flux change are below --tol, or --max-steps is reached (then converged = false is "
+            "recorded). '--tol 0 --max-steps 6960' reproduces the paper's fixed-length run. "
+            "The output holds the mask, the velocity normalised to mean fluid speed 1, the raw "
+            "lattice velocity, the flux per row, the convergence record and the configuration."
+        ),
+        formatter_class=formatter(),
+    )
+    parser.add_argument("--geometry", default="default",
+                        help="'default' (built-in bed) or a binarised image (light = fluid)")
+    parser.add_argument("--width-um", type=float, default=None,
+                        help="domain width in µm for an image geometry (default bed: 200)")
+    parser.add_argument("--depth-um", type=_depth, default=7.94,
+                        help="slab depth for the depth friction -(8 rho nu/h^2) u, or 'none' "
+                             "for pure 2-D flow")
+    parser.add_argument("--precision", choices=["f32", "f64"], default="f64",
+                        help="floating-point precision of the populations")
+    add_arch_argument(parser)
+    parser.add_argument("--max-steps", type=int, default=50_000, help="step cap")
+    parser.add_argument("--tol", type=float, default=1e-6,
+                        help="steady-state tolerance; 0 runs exactly --max-steps")
+    parser.add_argument("--viscosity-lu", type=float, default=0.2,
+                        help="lattice viscosity (tau = 3 nu + 1/2)")
+    parser.add_argument("--force-lu", type=float, default=5e-6,
+                        help="body-force density along -y in lattice units")
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads for Taichi")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--out", type=Path, required=True, help="output HDF5 file (flow.h5)")
+    parser.set_defaults(func=run_solve)
+
+
+def run_solve(args: argparse.Namespace) -> int:
+    import time
+
+    from taichi_capillary.flow import FlowConfig, save_flow, solve_flow
+    from taichi_capillary.geometry import resolve_geometry
+    from taichi_capillary.runtime import init_taichi
+
+    if args.max_steps < 1:
+        raise ValueError(f"--max-steps must be at least 1, got {args.max_steps}")
+    config = FlowConfig(depth_um=args.depth_um, precision=args.precision, arch=args.arch,
+                        max_steps=args.max_steps, tolerance=args.tol,
+                        viscosity_lu=args.viscosity_lu, force_lu=args.force_lu)
+    geometry = resolve_geometry(None if args.geometry == "default" else args.geometry,
+                                width_um=args.width_um)
+    arch = init_taichi(args.arch, threads=args.threads)
+    print(f"geometry {geometry.name}: {geometry.nx}x{geometry.ny} px, dx {geometry.dx_um:.4f} µm, "
+          f"fluid fraction {geometry.fluid_fraction:.3f}; taichi {arch}, {args.precision}")
+    started = time.perf_counter()
+    flow = solve_flow(geometry, config, progress=not args.no_progress)
+    elapsed = time.perf_counter() - started
+    resolved = {**flow.config, "geometry_spec": args.geometry, "width_um": args.width_um,
+                "arch": arch}
+    save_flow(args.out, flow, resolved)
+    state = "converged" if flow.converged else "NOT converged (step cap reached)"
+    spread = (flow.flux_per_row.max() - flow.flux_per_row.min()) / abs(flow.flux_per_row.mean())
+    print(f"{state} after {flow.steps} steps in {elapsed:.1f} s; residual {flow.residual:.2e}, "
+          f"peak/mean speed {flow.peak_to_mean:.3f}, mean speed {flow.mean_speed_lu:.3e} lu, "
+          f"row-flux spread {spread:.1e}")
+    print(f"wrote {args.out}")
+    return 0

@@ -1,0 +1,263 @@
+"""The steady capillary flow: solving it with ``lbm``, and reading/writing ``flow.h5``.
+
+Lengths convert between µm and lattice units with the pixel size: ``x_lu = x_um / dx_um``. The
+default slab depth 7.94 µm is 20.0 lattice units at the default resolution (dx = 200/504 µm).
+Velocities are stored twice: raw lattice units, and normalised so that the mean speed over
+fluid cells is 1 (the simulation multiplies the normalised field by its flow scale).
+Arrays are ``[j, i]`` with row j = 0 at the bottom (y up).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from taichi_capillary.config import require, to_dict
+
+DEFAULT_DEPTH_UM = 7.94
+"""Depth of the paper's slab (20 lattice units at 200/504 µm per pixel)."""
+
+
+def um_to_lattice(length_um: float, dx_um: float) -> float:
+    """A length in µm in lattice units (pixels)."""
+    require(dx_um > 0, f"dx_um must be positive, got {dx_um}")
+    return float(length_um) / float(dx_um)
+
+
+def lattice_to_um(length_lu: float, dx_um: float) -> float:
+    """A length in lattice units (pixels) in µm."""
+    require(dx_um > 0, f"dx_um must be positive, got {dx_um}")
+    return float(length_lu) * float(dx_um)
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """How the steady flow is solved (everything that changes the answer)."""
+
+    depth_um: float | None = DEFAULT_DEPTH_UM
+    """Slab depth for the depth friction -(8 rho nu / h^2) u; None: pure 2-D flow."""
+    precision: str = "f64"
+    """"f32" or "f64"."""
+    arch: str = "auto"
+    """Taichi backend "auto", "cpu" or "cuda" (used only if Taichi is not yet initialised)."""
+    max_steps: int = 50_000
+    """Step cap; a solve that reaches it unconverged says converged = False."""
+    tolerance: float = 1e-6
+    """Steady-state tolerance on the relative change of u and of the flux per 100 steps;
+    0 runs exactly max_steps (the paper's reference run: 6960 steps from rest)."""
+    viscosity_lu: float = 0.2
+    """Lattice kinematic viscosity (tau = 1.1)."""
+    force_lu: float = 5e-6
+    """Body-force density along -y in lattice units."""
+
+    def __post_init__(self) -> None:
+        require(self.depth_um is None or self.depth_um > 0,
+                f"depth_um must be positive or None (pure 2-D), got {self.depth_um}")
+        require(self.precision in ("f32", "f64"),
+                f"precision must be 'f32' or 'f64', got {self.precision!r}")
+        require(self.arch in ("auto", "cpu", "cuda"),
+                f"arch must be auto, cpu or cuda, got {self.arch!r}")
+        require(isinstance(self.max_steps, int) and self.max_steps >= 1,
+                f"max_steps must be a positive integer, got {self.max_steps!r}")
+        require(self.tolerance >= 0, f"tolerance must be >= 0, got {self.tolerance}")
+        require(self.viscosity_lu > 0, f"viscosity_lu must be positive, got {self.viscosity_lu}")
+
+
+@dataclass(frozen=True)
+class FlowField:
+    """A steady flow on a geometry's lattice."""
+
+    mask: np.ndarray
+    """uint8 [j, i], 1 = fluid."""
+    velocity: np.ndarray
+    """float64 [j, i, 2] (ux, uy) normalised so the mean speed over fluid cells is 1; 0 in walls."""
+    velocity_lattice: np.ndarray
+    """float64 [j, i, 2] (ux, uy) in lattice units (dx per step)."""
+    flux_per_row: np.ndarray
+    """float64 [j]: mass per step through the cut between rows j and j+1, +y positive (lattice
+    units, counted on lattice links)."""
+    dx_um: float
+    """Pixel size in µm."""
+    viscosity_lu: float
+    """Lattice viscosity used."""
+    force_lu: float
+    """Body-force density along -y used (lattice units)."""
+    depth_lu: float | None
+    """Slab depth of the depth friction in lattice units, None for pure 2-D."""
+    converged: bool
+    """Whether the steady-state rule was met before the step cap."""
+    steps: int
+    """Time steps taken from rest."""
+    residual: float
+    """Last relative L2 change of u over 100 steps."""
+    peak_to_mean: float
+    """max |u| / mean |u| over fluid cells."""
+    mean_speed_lu: float
+    """Mean |u| over fluid cells in lattice units (the normalisation of ``velocity``)."""
+    history: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    """float64 [n, 4] convergence record: (step, residual, flux change, mean flux)."""
+    config: Mapping[str, Any] = field(default_factory=dict)
+    """The resolved configuration that produced it."""
+
+    @property
+    def speed(self) -> np.ndarray:
+        """Normalised speed |u| [j, i]."""
+        return np.hypot(self.velocity[..., 0], self.velocity[..., 1])
+
+    @property
+    def ny(self) -> int:
+        return int(self.mask.shape[0])
+
+    @property
+    def nx(self) -> int:
+        return int(self.mask.shape[1])
+
+
+def flow_from_lattice(result: Any, dx_um: float, solver_config: Any,
+                      config: Mapping[str, Any] | None = None) -> FlowField:
+    """Wrap an ``lbm.SteadyFlow`` (lattice units) as a ``FlowField``."""
+    mean_speed = result.mean_speed
+    if not mean_speed > 0:
+        raise ValueError("the solved flow is at rest everywhere; the geometry has no open path "
+                         "in y (keep only components that percolate through the periodic seam)")
+    fluid = result.mask != 0
+    velocity = np.where(fluid[..., None], result.velocity / mean_speed, 0.0)
+    return FlowField(
+        mask=result.mask.astype(np.uint8), velocity=velocity,
+        velocity_lattice=np.where(fluid[..., None], result.velocity, 0.0),
+        flux_per_row=np.asarray(result.flux_per_row, dtype=np.float64), dx_um=float(dx_um),
+        viscosity_lu=float(solver_config.viscosity_lu), force_lu=float(solver_config.force_lu),
+        depth_lu=None if solver_config.depth_lu is None else float(solver_config.depth_lu),
+        converged=bool(result.converged), steps=int(result.steps),
+        residual=float(result.residual), peak_to_mean=float(result.peak_to_mean),
+        mean_speed_lu=float(mean_speed), history=np.asarray(result.history),
+        config=dict(config or {}),
+    )
+
+
+def solve_flow(geometry: Any, config: FlowConfig | None = None, progress: bool = False,
+               **overrides: Any) -> FlowField:
+    """Solve the steady flow on ``geometry`` (a ``taichi_capillary.geometry.Geometry``).
+
+    Args:
+        geometry: mask [j, i] (1 = fluid) and pixel size ``dx_um``.
+        config: solver settings; keyword ``overrides`` replace single fields
+            (e.g. ``solve_flow(g, depth_um=None, precision="f32")``; None values are kept).
+        progress: show a tqdm bar.
+
+    Initialises Taichi with ``config.arch`` if nothing has yet; an initialised Taichi is used
+    as it is (asking for another arch then is an error, since re-initialising would discard
+    other components' data).
+    """
+    import lbm
+    from taichi_capillary.runtime import current_arch, init_taichi, resolve_arch
+
+    config = dataclasses.replace(config or FlowConfig(), **overrides)
+    running = current_arch()
+    if running is None:
+        init_taichi(config.arch)
+    elif config.arch != "auto" and resolve_arch(config.arch) != running:
+        raise ValueError(f"Taichi already runs on {running}; cannot solve on {config.arch} in "
+                         f"this process (use arch='auto' or '{running}')")
+    depth_lu = None if config.depth_um is None else um_to_lattice(config.depth_um, geometry.dx_um)
+    solver_config = lbm.SolverConfig(
+        viscosity_lu=config.viscosity_lu, force_lu=config.force_lu, depth_lu=depth_lu,
+        precision=config.precision, max_steps=config.max_steps, tolerance=config.tolerance,
+    )
+    bar = None
+    callback = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=config.max_steps, desc="lbm", unit="step", leave=False)
+
+        def callback(steps: int, max_steps: int, residual: float) -> None:
+            bar.update(steps - bar.n)
+            bar.set_postfix(residual=f"{residual:.2e}")
+    try:
+        result = lbm.solve_steady(geometry.mask, solver_config, progress=callback)
+    finally:
+        if bar is not None:
+            bar.close()
+    resolved = {"flow": to_dict(config), "solver": to_dict(solver_config),
+                "geometry": getattr(geometry, "name", "unknown"), "dx_um": geometry.dx_um}
+    return flow_from_lattice(result, geometry.dx_um, solver_config, resolved)
+
+
+def save_flow(path: str | os.PathLike[str], flow: FlowField,
+              config: Mapping[str, Any] | Any | None = None) -> None:
+    """Write ``flow`` to ``path`` (HDF5, atomically) with the configuration as an attribute.
+
+    ``config`` may be a mapping or a config dataclass; default: ``flow.config``.
+    """
+    from taichi_capillary.io import atomic_h5
+
+    if config is None:
+        config = flow.config
+    elif dataclasses.is_dataclass(config):
+        config = to_dict(config)
+    with atomic_h5(path, config=dict(config)) as handle:
+        handle.create_dataset("mask", data=flow.mask.astype(np.uint8), compression="gzip")
+        handle.create_dataset("velocity", data=flow.velocity, compression="gzip")
+        handle.create_dataset("velocity_lattice", data=flow.velocity_lattice, compression="gzip")
+        handle.create_dataset("flux_per_row", data=flow.flux_per_row)
+        handle.create_dataset("convergence", data=flow.history)
+        handle["convergence"].attrs["columns"] = "step, residual, flux_change, mean_flux"
+        attrs = handle.attrs
+        attrs["dx_um"] = flow.dx_um
+        attrs["viscosity_lu"] = flow.viscosity_lu
+        attrs["force_lu"] = flow.force_lu
+        attrs["force_direction"] = "-y"
+        attrs["depth_lu"] = "none" if flow.depth_lu is None else flow.depth_lu
+        attrs["flow_model"] = ("pure 2-D D2Q9" if flow.depth_lu is None else
+                               "D2Q9 with depth friction -(8 rho nu / h^2) u (slab mid-plane)")
+        attrs["converged"] = flow.converged
+        attrs["steps"] = flow.steps
+        attrs["residual"] = flow.residual
+        attrs["peak_to_mean"] = flow.peak_to_mean
+        attrs["mean_speed_lu"] = flow.mean_speed_lu
+        attrs["velocity_normalisation"] = "mean speed over fluid cells = 1"
+        attrs["flow_config"] = json.dumps(dict(flow.config), sort_keys=True, default=str)
+
+
+_REQUIRED = ("mask", "velocity", "velocity_lattice", "flux_per_row")
+
+
+def load_flow(path: str | os.PathLike[str]) -> FlowField:
+    """Read a ``flow.h5`` written by ``save_flow`` / ``capillary lbm solve``.
+
+    Raises:
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: if it is not a flow file (missing datasets or attributes).
+    """
+    import h5py
+
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"flow file {path} not found; create it with "
+                                "'capillary lbm solve --out FILE'")
+    with h5py.File(path, "r") as handle:
+        missing = [name for name in _REQUIRED if name not in handle]
+        if missing:
+            raise ValueError(f"{path} is not a flow file (missing {missing}); "
+                             "create one with 'capillary lbm solve --out FILE'")
+        attrs = handle.attrs
+        depth = attrs.get("depth_lu", "none")
+        depth_lu = None if isinstance(depth, (str, bytes)) else float(depth)
+        config = json.loads(attrs.get("flow_config", attrs.get("config", "{}")))
+        return FlowField(
+            mask=handle["mask"][()].astype(np.uint8), velocity=handle["velocity"][()],
+            velocity_lattice=handle["velocity_lattice"][()],
+            flux_per_row=handle["flux_per_row"][()], dx_um=float(attrs["dx_um"]),
+            viscosity_lu=float(attrs["viscosity_lu"]), force_lu=float(attrs["force_lu"]),
+            depth_lu=depth_lu, converged=bool(attrs["converged"]), steps=int(attrs["steps"]),
+            residual=float(attrs["residual"]), peak_to_mean=float(attrs["peak_to_mean"]),
+            mean_speed_lu=float(attrs["mean_speed_lu"]),
+            history=handle["convergence"][()] if "convergence" in handle else np.zeros((0, 4)),
+            config=config,
+        )

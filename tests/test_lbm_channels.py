@@ -1,0 +1,119 @@
+"""Analytic channel flows, the stopping rule and the configuration checks of the LB solver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from taichi_capillary import lbm_validation
+
+
+@pytest.mark.parametrize("width", lbm_validation.POISEUILLE_WIDTHS)
+@pytest.mark.parametrize("precision", ["f64", "f32"])
+def test_trt_poiseuille_matches_half_way_wall_profile(taichi_cpu, width, precision):
+    result = lbm_validation.poiseuille_case(width, precision)
+    assert result.error <= lbm_validation.BOUNDS[precision], result
+
+
+@pytest.mark.parametrize("width", lbm_validation.BRINKMAN_WIDTHS)
+def test_depth_friction_channel_matches_brinkman_profile(taichi_cpu, width):
+    result = lbm_validation.brinkman_case(width)
+    assert result.error <= lbm_validation.BRINKMAN_BOUND, result
+
+
+def test_brinkman_profile_differs_from_poiseuille_so_the_friction_test_is_sharp():
+    from taichi_capillary.analytic.channel_flow import (
+        brinkman_velocity,
+        cell_centres,
+        depth_friction,
+        poiseuille_velocity,
+    )
+
+    x = cell_centres(10)
+    k = depth_friction(0.2, 20.0)
+    brinkman = brinkman_velocity(x, 10, 5e-6, 0.2, k)
+    poiseuille = poiseuille_velocity(x, 10, 5e-6, 0.2)
+    difference = np.abs(brinkman - poiseuille).max() / poiseuille.max()
+    assert difference > 10 * lbm_validation.BRINKMAN_BOUND
+    # and it tends to Poiseuille for vanishing friction
+    np.testing.assert_allclose(brinkman_velocity(x, 10, 5e-6, 0.2, 1e-7), poiseuille, rtol=1e-4)
+
+
+def test_zero_tolerance_runs_exactly_max_steps_and_reports_unconverged(taichi_cpu):
+    import lbm
+
+    config = lbm.SolverConfig(tolerance=0.0, max_steps=253)
+    result = lbm.solve_steady(np.ones((3, 6), dtype=np.uint8), config)
+    assert result.steps == 253
+    assert not result.converged
+    # the last residual covers a full window that ends on the final step
+    assert result.history[-1, 0] == 253 and result.history[-2, 0] == 153
+
+
+def test_step_cap_before_steady_state_reports_unconverged(taichi_cpu):
+    import lbm
+
+    config = lbm.SolverConfig(tolerance=1e-10, max_steps=300)
+    result = lbm.solve_steady(np.ones((3, 40), dtype=np.uint8), config)
+    assert result.steps == 300 and not result.converged and result.residual > 1e-10
+
+
+def test_steady_flow_depends_only_on_force_over_viscosity(taichi_cpu):
+    import lbm
+
+    rng = np.random.default_rng(0)
+    mask = np.ones((24, 20), dtype=np.uint8)
+    mask[rng.random(mask.shape) < 0.15] = 0
+    mask[:, 8:12] = 1  # an open vertical path
+    fields = []
+    # A tiny force keeps inertia (Reynolds number ~1e-7) below the tolerance of the comparison.
+    for viscosity in (0.1, 0.3):
+        config = lbm.SolverConfig(viscosity_lu=viscosity, force_lu=1e-8 * viscosity,
+                                  tolerance=1e-11, max_steps=100_000)
+        result = lbm.solve_steady(mask, config)
+        assert result.converged
+        fields.append(result.velocity)
+    scale = np.abs(fields[0]).max()
+    # Measured 6e-4 (second-order effects of the forcing); a Lambda that moved with tau would
+    # shift the walls and change the field by percents in these 1-4 px gaps.
+    assert np.abs(fields[0] - fields[1]).max() / scale < 2e-3
+
+
+def test_warm_start_from_steady_state_is_already_steady(taichi_cpu):
+    import lbm
+
+    mask = np.ones((4, 9), dtype=np.uint8)
+    config = lbm.SolverConfig(tolerance=1e-12, max_steps=50_000)
+    lattice = lbm.BatchedLattice(mask, config)
+    first = lbm.solve_steady(mask, config)
+    lattice.advance(first.steps)
+    second = lbm.solve_steady(mask, config, initial=lattice.populations_dense()[0])
+    assert second.steps <= 2 * config.check_interval_steps
+    np.testing.assert_allclose(second.velocity, first.velocity, rtol=0,
+                               atol=1e-11 * np.abs(first.velocity).max())
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"viscosity_lu": -1.0}, "viscosity_lu"),
+        ({"precision": "f16"}, "precision"),
+        ({"depth_lu": 0.0}, "depth_lu"),
+        ({"depth_lu": 1.0}, "too strong"),
+        ({"max_steps": 0}, "max_steps"),
+        ({"tolerance": -1.0}, "tolerance"),
+    ],
+)
+def test_solver_config_rejects_bad_values_with_a_hint(changes, message):
+    import lbm
+
+    with pytest.raises(ValueError, match=message):
+        lbm.SolverConfig(**changes)
+
+
+def test_solver_config_unknown_key_is_rejected():
+    import lbm
+    from taichi_capillary.config import ConfigError, from_mapping
+
+    with pytest.raises(ConfigError, match="valid keys"):
+        from_mapping(lbm.SolverConfig, {"viscosity": 0.2})
