@@ -1,0 +1,82 @@
+"""PPO with the paper's hyperparameters learns trivial tasks to a stated level, every member."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rl import (
+    ACTION_STREAM,
+    PopulationActorCritic,
+    PPOConfig,
+    Rollout,
+    make_optimiser,
+    member_generators,
+    ppo_update,
+)
+
+
+@pytest.fixture(autouse=True)
+def single_torch_thread():
+    """These networks are tiny: one thread is faster and immune to a busy second core."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_four_armed_bernoulli_bandit_reaches_95_percent_best_arm():
+    """Arms pay 1 with probability (0.2, 0.5, 0.8, 0.3); after 40 updates of 8 x 10 pulls each,
+    every member picks the best arm (index 2) with probability >= 0.95."""
+    seeds, steps, batch = [0, 1, 2], 8, 10
+    config = PPOConfig()
+    model = PopulationActorCritic(len(seeds), 1, 4, seeds=seeds)
+    optimiser = make_optimiser(model, config)
+    actions_rng = member_generators(seeds, ACTION_STREAM)
+    payout_rng = member_generators(seeds, 5)
+    payout = torch.tensor([0.2, 0.5, 0.8, 0.3])
+    rollout = Rollout.allocate(len(seeds), steps, batch, 1)
+    observations = torch.ones(len(seeds), batch, 1)
+    for _ in range(40):
+        for step in range(steps):
+            actions, log_probs, values = model.act(observations, actions_rng)
+            draws = torch.stack([torch.rand(batch, generator=g) for g in payout_rng])
+            rewards = (draws < payout[actions]).float()
+            rollout.record(step, observations, actions, log_probs, values, rewards)
+        rollout.record_last_value(model.critic(observations).detach())
+        metrics = ppo_update(model, optimiser, rollout, config)
+    best = torch.softmax(model.actor(observations[:, :1]), dim=-1)[:, 0, 2]
+    assert (best >= 0.95).all(), best
+    assert (metrics["entropy"] < 0.5).all()
+
+
+def test_eight_state_chain_learns_to_walk_right_at_optimal_rate():
+    """States 0..7, actions left/right (walls at 0), reward 1 on reaching 7, which terminates and
+    restarts at 0: the optimum is 1/7 reward per step, a random walk earns about 1/49. After 15
+    updates of 21 steps x 10 walkers, every member goes right with probability >= 0.95 in every
+    state and the last three updates earn >= 95 % of the optimum."""
+    seeds, states, steps, batch = [0, 1, 2], 8, 21, 10
+    config = PPOConfig()
+    model = PopulationActorCritic(len(seeds), states, 2, seeds=seeds)
+    optimiser = make_optimiser(model, config)
+    actions_rng = member_generators(seeds, ACTION_STREAM)
+    rollout = Rollout.allocate(len(seeds), steps, batch, states, with_terminations=True)
+    one_hot = torch.eye(states)
+    position = torch.zeros(len(seeds), batch, dtype=torch.long)
+    reward_rates = []
+    for _ in range(15):
+        for step in range(steps):
+            observations = one_hot[position]
+            actions, log_probs, values = model.act(observations, actions_rng)
+            position = (position + 2 * actions - 1).clamp(0, states - 1)
+            arrived = position == states - 1
+            rollout.record(step, observations, actions, log_probs, values, arrived.float(),
+                           arrived)
+            position = torch.where(arrived, 0, position)
+        rollout.record_last_value(model.critic(one_hot[position]).detach())
+        ppo_update(model, optimiser, rollout, config)
+        reward_rates.append(rollout.rewards.mean(dim=(1, 2)))
+    right = torch.softmax(model.actor(one_hot[: states - 1].expand(len(seeds), -1, -1)), -1)
+    assert (right[..., 1] >= 0.95).all(), right[..., 1]
+    recent = torch.stack(reward_rates[-3:]).mean(0)
+    assert (recent >= 0.95 / (states - 1)).all(), recent
