@@ -22,6 +22,7 @@ Typical loop::
 """
 
 from rl.networks import INITIALISATIONS, PopulationActorCritic, PopulationMLP
+from rl.normalisation import PopulationObservationNormaliser
 from rl.ppo import (
     METRICS,
     PPOConfig,
@@ -54,6 +55,7 @@ __all__ = [
     "PPOConfig",
     "PopulationActorCritic",
     "PopulationMLP",
+    "PopulationObservationNormaliser",
     "Rollout",
     "clip_grad_norm_per_member",
     "compute_gae",

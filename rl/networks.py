@@ -129,6 +129,11 @@ class PopulationMLP(nn.Module):
                 f"last input dimension must be {self.layer_sizes[0]} (the observation size), "
                 f"got shape {tuple(inputs.shape)}"
             )
+        if inputs.dtype != self.weights[0].dtype:
+            raise ValueError(
+                f"inputs are {inputs.dtype} but the parameters are {self.weights[0].dtype}: "
+                "cast the observations (or build the model with that dtype)"
+            )
         batch_shape = inputs.shape[1:-1]
         hidden = inputs.reshape(self.population, -1, self.layer_sizes[0])
         last = len(self.weights) - 1

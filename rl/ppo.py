@@ -377,8 +377,8 @@ def ppo_update(
 
     # Advantages and targets once per update, from the values recorded during the rollout.
     advantages, returns = compute_gae(
-        rollout.rewards, rollout.values, rollout.last_value, config.gamma, config.gae_lambda,
-        time_dim=1, terminated=rollout.terminated,
+        rollout.rewards.to(rollout.values.dtype), rollout.values, rollout.last_value,
+        config.gamma, config.gae_lambda, time_dim=1, terminated=rollout.terminated,
     )
     flat = {
         "observations": rollout.observations.reshape(population, samples, -1),
