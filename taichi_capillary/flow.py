@@ -36,6 +36,23 @@ def lattice_to_um(length_lu: float, dx_um: float) -> float:
     return float(length_lu) * float(dx_um)
 
 
+def ensure_taichi(arch: str = "auto", threads: int | None = None) -> str:
+    """Initialise Taichi unless it already runs on a matching arch; return the arch in use.
+
+    An initialised Taichi is reused as it is (re-initialising would discard other components'
+    data); asking for a different arch then is an error.
+    """
+    from taichi_capillary.runtime import current_arch, init_taichi, resolve_arch
+
+    running = current_arch()
+    if running is None:
+        return init_taichi(arch, threads=threads)
+    if arch != "auto" and resolve_arch(arch) != running:
+        raise ValueError(f"Taichi already runs on {running} in this process; cannot switch to "
+                         f"{arch} (use arch='auto' or '{running}')")
+    return running
+
+
 @dataclass(frozen=True)
 class FlowConfig:
     """How the steady flow is solved (everything that changes the answer)."""
@@ -151,20 +168,12 @@ def solve_flow(geometry: Any, config: FlowConfig | None = None, progress: bool =
             (e.g. ``solve_flow(g, depth_um=None, precision="f32")``; None values are kept).
         progress: show a tqdm bar.
 
-    Initialises Taichi with ``config.arch`` if nothing has yet; an initialised Taichi is used
-    as it is (asking for another arch then is an error, since re-initialising would discard
-    other components' data).
+    Initialises Taichi with ``config.arch`` unless it already runs (see ``ensure_taichi``).
     """
     import lbm
-    from taichi_capillary.runtime import current_arch, init_taichi, resolve_arch
 
     config = dataclasses.replace(config or FlowConfig(), **overrides)
-    running = current_arch()
-    if running is None:
-        init_taichi(config.arch)
-    elif config.arch != "auto" and resolve_arch(config.arch) != running:
-        raise ValueError(f"Taichi already runs on {running}; cannot solve on {config.arch} in "
-                         f"this process (use arch='auto' or '{running}')")
+    ensure_taichi(config.arch)
     depth_lu = None if config.depth_um is None else um_to_lattice(config.depth_um, geometry.dx_um)
     solver_config = lbm.SolverConfig(
         viscosity_lu=config.viscosity_lu, force_lu=config.force_lu, depth_lu=depth_lu,

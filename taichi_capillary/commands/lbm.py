@@ -62,9 +62,8 @@ def register(subparsers) -> None:
 def run_solve(args: argparse.Namespace) -> int:
     import time
 
-    from taichi_capillary.flow import FlowConfig, save_flow, solve_flow
+    from taichi_capillary.flow import FlowConfig, ensure_taichi, save_flow, solve_flow
     from taichi_capillary.geometry import resolve_geometry
-    from taichi_capillary.runtime import init_taichi
 
     if args.max_steps < 1:
         raise ValueError(f"--max-steps must be at least 1, got {args.max_steps}")
@@ -73,7 +72,7 @@ def run_solve(args: argparse.Namespace) -> int:
                         viscosity_lu=args.viscosity_lu, force_lu=args.force_lu)
     geometry = resolve_geometry(None if args.geometry == "default" else args.geometry,
                                 width_um=args.width_um)
-    arch = init_taichi(args.arch, threads=args.threads)
+    arch = ensure_taichi(args.arch, threads=args.threads)
     print(f"geometry {geometry.name}: {geometry.nx}x{geometry.ny} px, dx {geometry.dx_um:.4f} µm, "
           f"fluid fraction {geometry.fluid_fraction:.3f}; taichi {arch}, {args.precision}")
     started = time.perf_counter()

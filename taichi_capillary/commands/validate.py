@@ -37,9 +37,9 @@ def register(subparsers) -> None:
 
 def validate_lbm(args: argparse.Namespace) -> list:
     from taichi_capillary import lbm_validation
-    from taichi_capillary.runtime import init_taichi
+    from taichi_capillary.flow import ensure_taichi
 
-    init_taichi(args.arch, threads=args.threads)
+    ensure_taichi(args.arch, threads=args.threads)
     cases = lbm_validation.channel_cases(quick=args.quick)
     if not args.no_network:
         def network():
