@@ -1,0 +1,158 @@
+"""``capillary field``: the chemical field f = 1/d_s of a geometry, written to field.h5."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from taichi_capillary.commands._common import formatter
+
+
+def parse_source(text: str) -> tuple[float, float]:
+    """Parse 'X_UM,Y_UM' into a pair of floats."""
+    parts = text.replace(" ", "").split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--source expects X_UM,Y_UM (two numbers in µm, e.g. 119,175), not {text!r}"
+        ) from None
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "field",
+        help="compute the chemical field f = 1/d_s (geodesic distance) and write field.h5",
+        description=(
+            "Compute the chemical field f = 1/d_s, where d_s is the shortest distance from the "
+            "source(s) through the fluid (walls respected, periodic in y), by second-order fast "
+            "marching on the mask upscaled by --upscale. d_s is floored at --floor-cells fine "
+            "cells; walls and unreachable fluid get f = 0. Several sources add (f = Σ 1/d_k) or, "
+            "with --combine nearest, f = 1/min d_k. The output holds distance_um and "
+            "concentration (1/µm) [j, i] on the fine grid, the fine mask, dx_um, upscale, the "
+            "sources and the configuration."
+        ),
+        formatter_class=formatter(),
+    )
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--geometry", default="default",
+                        help="'default' (built-in bed) or a binarised image (light = fluid)")
+    source.add_argument("--flow", type=Path, default=None,
+                        help="take the mask and dx_um from this flow.h5 instead of --geometry")
+    parser.add_argument("--width-um", type=float, default=None,
+                        help="domain width in µm for an image geometry (default bed: 200)")
+    parser.add_argument("--source", type=parse_source, action="append", default=None,
+                        metavar="X_UM,Y_UM",
+                        help="source position in µm (origin bottom-left, y up); repeat for "
+                             "several sources; without --source: 119,175")
+    parser.add_argument("--upscale", type=int, default=4,
+                        help="integer refinement of the mask before fast marching")
+    parser.add_argument("--combine", choices=["sum", "nearest"], default="sum",
+                        help="several sources: sum of 1/d_k, or 1/d of the nearest source")
+    parser.add_argument("--floor-cells", type=float, default=1.0,
+                        help="floor of d_s in fine cells (keeps f finite at the source)")
+    parser.add_argument("--no-periodic", action="store_true",
+                        help="forbid geodesics through the y seam (for comparison only)")
+    parser.add_argument("--out", type=Path, required=True, help="output HDF5 file (field.h5)")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="also draw the field with the walls into this PNG")
+    parser.set_defaults(func=run_field)
+
+
+def _geometry(args: argparse.Namespace):
+    from taichi_capillary.geometry import Geometry
+
+    if args.flow is not None:
+        try:
+            from taichi_capillary.flow import load_flow
+        except ImportError:  # pragma: no cover - flow module missing in a partial checkout
+            load_flow = None
+        if load_flow is not None:
+            flow = load_flow(args.flow)
+            return Geometry(np.asarray(flow.mask, dtype=np.uint8), float(flow.dx_um),
+                            str(args.flow))
+        import h5py
+
+        with h5py.File(args.flow, "r") as handle:
+            return Geometry(handle["mask"][()].astype(np.uint8), float(handle.attrs["dx_um"]),
+                            str(args.flow))
+    try:
+        from taichi_capillary.geometry import resolve_geometry
+    except ImportError:
+        raise ValueError("this checkout has no geometry loader (resolve_geometry); pass "
+                         "--flow flow.h5 to take the mask from a flow file") from None
+    spec = None if args.geometry == "default" else args.geometry
+    return resolve_geometry(spec, width_um=args.width_um)
+
+
+def run_field(args: argparse.Namespace) -> int:
+    from taichi_capillary.field import DEFAULT_SOURCE_UM, FieldConfig, compute_field, save_field
+
+    config = FieldConfig(sources_um=tuple(args.source or [DEFAULT_SOURCE_UM]),
+                         upscale=args.upscale, combine=args.combine,
+                         floor_cells=args.floor_cells, periodic_y=not args.no_periodic)
+    geometry = _geometry(args)
+    print(f"geometry {geometry.name}: {geometry.nx}x{geometry.ny} px, dx {geometry.dx_um:.4f} µm;"
+          f" fine grid {geometry.nx * config.upscale}x{geometry.ny * config.upscale}, "
+          f"dx {geometry.dx_um / config.upscale:.4f} µm")
+    started = time.perf_counter()
+    field = compute_field(geometry, config, progress=True)
+    elapsed = time.perf_counter() - started
+    fluid = field.mask > 0
+    reached = np.isfinite(field.distance_um) & fluid
+    print(f"{len(config.sources_um)} source(s), combine={config.combine}: computed in "
+          f"{elapsed:.2f} s; largest distance {field.distance_um[reached].max():.1f} µm, "
+          f"unreachable fluid cells {int(fluid.sum() - reached.sum())}, "
+          f"f in [{field.concentration[reached].min():.4g}, "
+          f"{field.concentration[reached].max():.4g}] 1/µm")
+    extra = {"geometry": args.geometry if args.flow is None else None,
+             "flow": None if args.flow is None else str(args.flow),
+             "width_um": args.width_um, "geometry_name": geometry.name,
+             "coarse_dx_um": geometry.dx_um}
+    save_field(args.out, field, config, extra_config=extra)
+    print(f"wrote {args.out}")
+    if args.plot is not None:
+        plot_field(field, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
+def plot_field(field, path: Path) -> None:
+    """Draw log10 f with the walls in grey, distance contours every 20 µm and the sources."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from taichi_capillary.io import atomic_path
+
+    fluid = field.mask > 0
+    shown = np.where(fluid & (field.concentration > 0), field.concentration, np.nan)
+    extent = (0.0, field.width_um, 0.0, field.height_um)
+    figure, axes = plt.subplots(figsize=(7.5, 7.5 * field.height_um / field.width_um + 0.6))
+    axes.imshow(np.where(fluid, np.nan, 1.0), origin="lower", extent=extent, cmap="Greys",
+                vmin=0.0, vmax=2.0, interpolation="nearest")
+    image = axes.imshow(np.log10(shown), origin="lower", extent=extent, cmap="viridis",
+                        interpolation="nearest")
+    distance = np.where(np.isfinite(field.distance_um), field.distance_um, np.nan)
+    finite = distance[np.isfinite(distance)]
+    if finite.size and finite.max() > 20.0:
+        levels = np.arange(20.0, finite.max(), 20.0)
+        axes.contour(distance, levels=levels, origin="lower", extent=extent, colors="white",
+                     linewidths=0.4)
+    sources = np.asarray(field.sources_um)
+    axes.plot(sources[:, 0], sources[:, 1], "r+", markersize=10, label="source")
+    axes.set_xlabel("x (µm)")
+    axes.set_ylabel("y (µm)")
+    axes.set_title(f"chemical field f = 1/d_s ({field.combine}), upscale {field.upscale}")
+    figure.colorbar(image, ax=axes, label="log10 f (1/µm)", shrink=0.8)
+    axes.legend(loc="upper right", fontsize=8)
+    figure.tight_layout()
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, dpi=150, format="png")
+    plt.close(figure)
