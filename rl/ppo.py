@@ -380,10 +380,10 @@ def ppo_update(
         rollout.rewards.to(rollout.values.dtype), rollout.values, rollout.last_value,
         config.gamma, config.gae_lambda, time_dim=1, terminated=rollout.terminated,
     )
-    flat = {
-        "observations": rollout.observations.reshape(population, samples, -1),
+    flat = {  # [P, T * B, ...], detached: nothing from the rollout is differentiated
+        "observations": rollout.observations.detach().reshape(population, samples, -1),
         "actions": rollout.actions.reshape(population, samples),
-        "old_log_probs": rollout.log_probs.reshape(population, samples),
+        "old_log_probs": rollout.log_probs.detach().reshape(population, samples),
         "advantages": advantages.reshape(population, samples),
         "returns": returns.reshape(population, samples),
     }
@@ -423,5 +423,5 @@ def ppo_update(
             gradient_steps += 1
 
     result = {name: total / gradient_steps for name, total in sums.items()}
-    result["explained_variance"] = explained_variance(rollout.values, returns)
+    result["explained_variance"] = explained_variance(rollout.values.detach(), returns)
     return result

@@ -148,3 +148,77 @@ def test_minibatching_without_generator_is_rejected_with_a_fix():
     config = PPOConfig(minibatches=2)
     with pytest.raises(ValueError, match="member_generators"):
         ppo_update(model, make_optimiser(model, config), rollout, config)
+
+
+def reference_member_update(model, member, rollout, config, epochs):
+    """Full-batch PPO for one member written independently: nn.Linear networks, a Python GAE
+    loop, torch.distributions.Categorical, smooth_l1 (= Huber at delta 1) and its own Adam."""
+
+    def linear_stack(network):
+        layers = []
+        for index, (weight, bias) in enumerate(zip(network.weights, network.biases, strict=True)):
+            layer = torch.nn.Linear(weight.shape[1], weight.shape[2], dtype=torch.float64)
+            with torch.no_grad():
+                layer.weight.copy_(weight[member].T)
+                layer.bias.copy_(bias[member, 0])
+            layers.append(layer)
+            if index < len(network.weights) - 1:
+                layers.append(torch.nn.ReLU())
+        return torch.nn.Sequential(*layers)
+
+    actor, critic = linear_stack(model.actor), linear_stack(model.critic)
+    optimiser = torch.optim.Adam([*actor.parameters(), *critic.parameters()],
+                                 lr=config.learning_rate, eps=config.adam_eps)
+    rewards, values = rollout.rewards[member], rollout.values[member]  # [T, B]
+    steps = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    running = torch.zeros_like(rewards[0])
+    for t in reversed(range(steps)):
+        next_value = rollout.last_value[member] if t == steps - 1 else values[t + 1]
+        running = rewards[t] + config.gamma * next_value - values[t] + (
+            config.gamma * config.gae_lambda * running)
+        advantages[t] = running
+    returns = (advantages + values).flatten()
+    advantages = advantages.flatten()
+    advantages = (advantages - advantages.mean()) / (advantages.std(correction=0) + 1e-8)
+    observations = rollout.observations[member].reshape(-1, rollout.observations.shape[-1])
+    actions = rollout.actions[member].flatten()
+    old = rollout.log_probs[member].flatten()
+    for _ in range(epochs):
+        distribution = torch.distributions.Categorical(logits=actor(observations))
+        ratio = (distribution.log_prob(actions) - old).exp()
+        clipped = ratio.clamp(1 - config.clip, 1 + config.clip)
+        policy = -torch.min(ratio * advantages, clipped * advantages).mean()
+        value = torch.nn.functional.smooth_l1_loss(critic(observations).squeeze(-1), returns)
+        loss = policy + config.value_coef * value - config.entropy_coef * distribution.entropy(
+        ).mean()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    return actor, critic
+
+
+def test_update_equals_independent_single_network_reference():
+    seeds, config = [4, 9], PPOConfig(epochs=3)
+    model = PopulationActorCritic(2, OBSERVATION_DIM, ACTIONS, hidden=(8, 8), seeds=seeds,
+                                  dtype=torch.float64)
+    observations, actions, rewards, final = (
+        torch.stack([fixed_data(seed, 1, torch.float64)[i][0] for seed in seeds])
+        for i in range(4)
+    )
+    with torch.no_grad():
+        log_probs = torch.log_softmax(model.actor(observations), -1)
+        rollout = Rollout(
+            observations=observations, actions=actions,
+            log_probs=log_probs.gather(-1, actions[..., None]).squeeze(-1) + 0.1 * rewards,
+            rewards=rewards, values=model.critic(observations), last_value=model.critic(final),
+        )
+    references = [reference_member_update(model, k, rollout, config, 3) for k in range(2)]
+    metrics = ppo_update(model, make_optimiser(model, config), rollout, config)
+    assert (metrics["clip_fraction"] > 0).all()  # the perturbed old log-probs exercise clipping
+    for member, (actor, critic) in enumerate(references):
+        for network, reference in ((model.actor, actor), (model.critic, critic)):
+            linears = [layer for layer in reference if isinstance(layer, torch.nn.Linear)]
+            for weight, bias, layer in zip(network.weights, network.biases, linears, strict=True):
+                torch.testing.assert_close(weight[member], layer.weight.T.detach())
+                torch.testing.assert_close(bias[member, 0], layer.bias.detach())
