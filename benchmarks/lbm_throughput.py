@@ -1,0 +1,196 @@
+"""Throughput of the sparse Taichi D2Q9 solver against lbmpy on the default capillary bed.
+
+Both solve the same problem in one run: the same mask (walls outside x, periodic in y), TRT with
+Lambda = 3/16, Guo forcing g = 5e-6 along -y, nu = 0.2, pure 2-D (lbmpy has no depth friction),
+the same precision and thread count. Printed for each: fluid-cell updates per second over
+``--steps`` steps after warm-up, the time (and steps) to the steady state
+(||u(t) - u(t-100)|| / ||u(t)|| < --tol, checked every 100 steps), and the ratio. Also printed:
+the machine's copy bandwidth (NumPy copy of a 256 MB array, read + write bytes) and the fraction
+of the memory-bound limit each solver reaches.
+
+lbmpy (optional ``bench`` extra) generates C code for a dense grid: it updates every cell, wall
+or fluid, so its fluid-cell rate is its cell rate times the fluid fraction. Its code generation
+time is excluded. Its velocity getter reads the stored post-collision populations, which carry
+the full force, so the comparison subtracts g once (checked by the field agreement printed).
+
+Usage: python benchmarks/lbm_throughput.py [--precision f64] [--threads 2] [--steps 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def copy_bandwidth_gb_s(megabytes: int = 256, repeats: int = 5) -> float:
+    """Best NumPy copy bandwidth in GB/s, counting bytes read plus bytes written."""
+    source = np.ones(megabytes * 2**20 // 8)
+    target = np.empty_like(source)
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        np.copyto(target, source)
+        best = min(best, time.perf_counter() - started)
+    return 2 * source.nbytes / best / 1e9
+
+
+def load_mask(spec: str) -> tuple[np.ndarray, str]:
+    from taichi_capillary import geometry
+
+    if hasattr(geometry, "resolve_geometry"):
+        resolved = geometry.resolve_geometry(None if spec == "default" else spec)
+        return resolved.mask, resolved.name
+    if spec == "default":
+        raise SystemExit("the built-in bed (geometry.resolve_geometry) is missing; pass an image")
+    from PIL import Image
+
+    image = np.array(Image.open(spec).convert("L")) > 127
+    return np.ascontiguousarray(image[::-1]).astype(np.uint8), spec
+
+
+def bench_taichi(mask, precision, steps, tolerance, max_steps):
+    import lbm
+
+    config = lbm.SolverConfig(precision=precision, tolerance=tolerance, max_steps=max_steps)
+    lattice = lbm.BatchedLattice(mask, config)
+    lattice.advance(4)  # compile
+    lattice.cell_fields()
+    best = float("inf")
+    for _ in range(3):
+        started = time.perf_counter()
+        lattice.advance(steps)
+        lattice.cell_fields()  # synchronises
+        best = min(best, time.perf_counter() - started)
+    rate = lattice.n_cells * steps / best
+    started = time.perf_counter()
+    result = lbm.solve_steady(mask, config)
+    steady_s = time.perf_counter() - started
+    return {"rate": rate, "steady_s": steady_s, "steady_steps": result.steps,
+            "converged": result.converged, "velocity": result.velocity}
+
+
+def build_lbmpy(mask, precision, threads):
+    from lbmpy import ForceModel, LBMConfig, LBStencil, Method, Stencil
+    from lbmpy.boundaries import NoSlip
+    from lbmpy.lbstep import LatticeBoltzmannStep
+    from pystencils import CreateKernelConfig, Target
+
+    ny, nx = mask.shape
+    omega = 1.0 / (3 * 0.2 + 0.5)
+    lbm_config = LBMConfig(stencil=LBStencil(Stencil.D2Q9), method=Method.TRT,
+                           relaxation_rate=omega,  # second rate from the magic number 3/16
+                           force_model=ForceModel.GUO, force=(0.0, -5e-6), compressible=True,
+                           zero_centered=True)
+    kernel_config = CreateKernelConfig(target=Target.CPU,
+                                       default_dtype="float64" if precision == "f64" else "float32")
+    kernel_config.cpu.openmp.enable = True
+    kernel_config.cpu.openmp.num_threads = threads
+    padded = nx + 2  # one wall column on each side: walls outside x, as in our solver
+    step = LatticeBoltzmannStep(domain_size=(padded, ny), periodicity=(False, True),
+                                lbm_config=lbm_config, config=kernel_config)
+    solid = np.ones((padded, ny), dtype=bool)
+    solid[1:-1] = mask.T == 0
+
+    def is_wall(x, y):
+        return solid[np.clip(x.astype(int), 0, padded - 1), np.clip(y.astype(int), 0, ny - 1)]
+
+    step.boundary_handling.set_boundary(NoSlip(), mask_callback=is_wall)
+    return step
+
+
+def lbmpy_velocity(step) -> np.ndarray:
+    """[ny, nx, 2] velocity of the streamed state (the getter's post-collision value minus g)."""
+    velocity = np.array(step.velocity[1:-1, :, :]).transpose(1, 0, 2).astype(np.float64)
+    velocity[..., 1] += 5e-6
+    return velocity
+
+
+def bench_lbmpy(mask, precision, threads, steps, tolerance, max_steps):
+    started = time.perf_counter()
+    step = build_lbmpy(mask, precision, threads)
+    step.run(2)
+    setup_s = time.perf_counter() - started
+    loop = step.get_time_loop()
+    best = float("inf")
+    for _ in range(3):
+        started = time.perf_counter()
+        loop.run(steps)
+        best = min(best, time.perf_counter() - started)
+    rate = int(mask.sum()) * steps / best
+    step = build_lbmpy(mask, precision, threads)
+    loop = step.get_time_loop()  # built once; each run ends with the velocity getter
+    fluid = mask != 0
+    started = time.perf_counter()
+    old = lbmpy_velocity(step)[fluid]
+    taken, converged = 0, False
+    while taken < max_steps:
+        loop.run(100)
+        taken += 100
+        new = lbmpy_velocity(step)[fluid]
+        residual = np.linalg.norm(new - old) / np.linalg.norm(new)
+        old = new
+        if residual < tolerance:
+            converged = True
+            break
+    steady_s = time.perf_counter() - started
+    return {"rate": rate, "steady_s": steady_s, "steady_steps": taken, "converged": converged,
+            "velocity": lbmpy_velocity(step), "setup_s": setup_s}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--geometry", default="default", help="'default' or an image path")
+    parser.add_argument("--precision", choices=["f32", "f64"], default="f64")
+    parser.add_argument("--threads", type=int, default=2, help="CPU threads for both solvers")
+    parser.add_argument("--steps", type=int, default=1000, help="steps per throughput timing")
+    parser.add_argument("--tol", type=float, default=1e-6, help="steady-state tolerance")
+    parser.add_argument("--max-steps", type=int, default=40_000, help="steady-state step cap")
+    args = parser.parse_args()
+
+    from taichi_capillary.runtime import init_taichi
+
+    init_taichi("cpu", threads=args.threads)
+    mask, name = load_mask(args.geometry)
+    fluid_cells = int(mask.sum())
+    bandwidth = copy_bandwidth_gb_s()
+    value_bytes = 8 if args.precision == "f64" else 4
+    print(f"geometry {name}: {mask.shape[1]}x{mask.shape[0]}, {fluid_cells} fluid cells "
+          f"({fluid_cells / mask.size:.3f}); {args.precision}, {args.threads} threads")
+    print(f"copy bandwidth: {bandwidth:.1f} GB/s (read + write)")
+
+    ours = bench_taichi(mask, args.precision, args.steps, args.tol, args.max_steps)
+    # per fluid-cell update: 9 populations read and written, 8 int32 gather indices read
+    ours_bytes = 2 * 9 * value_bytes + 8 * 4
+    rows = [("taichi-capillary lbm (sparse)", ours, ours["rate"] * ours_bytes / 1e9)]
+    try:
+        theirs = bench_lbmpy(mask, args.precision, args.threads, args.steps, args.tol,
+                             args.max_steps)
+    except ImportError as error:
+        theirs = None
+        print(f"lbmpy not available ({error}); install the 'bench' extra to compare")
+    if theirs is not None:
+        # lbmpy streams every cell of the dense grid: 9 read + 9 written per cell
+        dense_bytes = 2 * 9 * value_bytes * mask.size / fluid_cells
+        rows.append(("lbmpy 2.0 (dense, generated C)", theirs,
+                     theirs["rate"] * dense_bytes / 1e9))
+    print(f"{'solver':<32}{'fluid-cell updates/s':>22}{'steady (s)':>12}{'steps':>8}"
+          f"{'memory-bound fraction':>24}")
+    for label, result, traffic in rows:
+        flag = "" if result["converged"] else " (cap)"
+        print(f"{label:<32}{result['rate'] / 1e6:>18.2f} M/s{result['steady_s']:>12.1f}"
+              f"{result['steady_steps']:>8}{flag}{traffic / bandwidth:>23.1%}")
+    if theirs is not None:
+        print(f"ratio ours/lbmpy: {ours['rate'] / theirs['rate']:.2f}x fluid-cell updates/s, "
+              f"{theirs['steady_s'] / ours['steady_s']:.2f}x faster to the steady state "
+              f"(lbmpy code generation {theirs['setup_s']:.1f} s, excluded)")
+        fluid = mask != 0
+        scale = np.abs(ours["velocity"][fluid]).max()
+        agreement = np.abs(ours["velocity"][fluid] - theirs["velocity"][fluid]).max() / scale
+        print(f"steady fields agree to {agreement:.1e} (max |u_ours - u_lbmpy| / max |u|)")
+
+
+if __name__ == "__main__":
+    main()
