@@ -158,6 +158,22 @@ def peclet_boundary_speeds(
     raise ValueError(f"kind must be 'translational' or 'rotational', got {kind!r}")
 
 
+def peclet_boundary_curves(
+    radii_um: Sequence[float] | np.ndarray,
+    media_pa_s: dict[str, float] | None = None,
+    temperature_k: float = BODY_TEMPERATURE_K,
+) -> dict[tuple[str, str], np.ndarray]:
+    """The Pe = 1 lines for the phase diagram: ``{(kind, medium): speeds_bl_per_s}`` over radii.
+
+    ``kind`` is "translational" or "rotational"; media default to water and plasma.
+    """
+    return {
+        (kind, medium): peclet_boundary_speeds(radii_um, kind, viscosity, temperature_k)
+        for kind in ("translational", "rotational")
+        for medium, viscosity in (media_pa_s or MEDIA_PA_S).items()
+    }
+
+
 @dataclass(frozen=True)
 class PecletRow:
     """One line of the Péclet table."""

@@ -136,9 +136,9 @@ def test_gradient_direction_follows_the_channel(builder) -> None:
     use = (smooth & inner & np.isfinite(gradient_x) & np.isfinite(gradient_y)
            & (exact > 1.0) & (corner_gap > 2.5))
     assert use.sum() > 500
-    cosine = ((gradient_x * direction[:, 0] + gradient_y * direction[:, 1])
-              / np.hypot(gradient_x, gradient_y))
-    angle_deg = np.degrees(np.arccos(np.clip(cosine[use], -1.0, 1.0)))
+    cosine = ((gradient_x[use] * direction[use, 0] + gradient_y[use] * direction[use, 1])
+              / np.hypot(gradient_x[use], gradient_y[use]))
+    angle_deg = np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0)))
     assert angle_deg.max() <= 5.0
 
 

@@ -10,6 +10,7 @@ from taichi_capillary.peclet import (
     WATER_VISCOSITY_PA_S,
     chemical_peclet,
     hydraulic_width_um,
+    peclet_boundary_curves,
     peclet_boundary_speeds,
     peclet_table,
     rotational_diffusion_per_s,
@@ -63,6 +64,12 @@ def test_boundary_speeds_give_peclet_one() -> None:
     assert peclet_boundary_speeds([0.5], "translational")[0] == pytest.approx(0.51050, rel=1e-4)
     with pytest.raises(ValueError, match="kind"):
         peclet_boundary_speeds([1.0], "chemical")  # type: ignore[arg-type]
+    curves = peclet_boundary_curves(radii)
+    assert set(curves) == {(k, m) for k in ("translational", "rotational")
+                           for m in ("water", "plasma")}
+    # Plasma is more viscous, so diffusion is slower and Pe = 1 is reached at lower speed.
+    np.testing.assert_allclose(curves["rotational", "plasma"] / curves["rotational", "water"],
+                               0.89 / 1.2, rtol=1e-12)
 
 
 def test_peclet_table_covers_every_medium_radius_and_speed() -> None:

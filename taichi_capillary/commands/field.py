@@ -81,13 +81,19 @@ def _geometry(args: argparse.Namespace):
         with h5py.File(args.flow, "r") as handle:
             return Geometry(handle["mask"][()].astype(np.uint8), float(handle.attrs["dx_um"]),
                             str(args.flow))
+    spec = None if args.geometry == "default" else args.geometry
     try:
         from taichi_capillary.geometry import resolve_geometry
     except ImportError:
-        raise ValueError("this checkout has no geometry loader (resolve_geometry); pass "
-                         "--flow flow.h5 to take the mask from a flow file") from None
-    spec = None if args.geometry == "default" else args.geometry
-    return resolve_geometry(spec, width_um=args.width_um)
+        resolve_geometry = None
+    if resolve_geometry is not None:
+        return resolve_geometry(spec, width_um=args.width_um)
+    if spec is None:  # checkout without the loader yet: build the default bed directly
+        from taichi_capillary.bedgen import generate_default_bed
+
+        return Geometry(generate_default_bed(), 200.0 / 504.0, "default (bedgen)")
+    raise ValueError("this checkout has no image loader (geometry.resolve_geometry) yet; pass "
+                     "--flow flow.h5 to take the mask from a flow file")
 
 
 def run_field(args: argparse.Namespace) -> int:
@@ -137,8 +143,9 @@ def plot_field(field, path: Path) -> None:
     figure, axes = plt.subplots(figsize=(7.5, 7.5 * field.height_um / field.width_um + 0.6))
     axes.imshow(np.where(fluid, np.nan, 1.0), origin="lower", extent=extent, cmap="Greys",
                 vmin=0.0, vmax=2.0, interpolation="nearest")
+    # Colours up to f = 1/µm (d = 1 µm) so the far field keeps its contrast; nearer is clipped.
     image = axes.imshow(np.log10(shown), origin="lower", extent=extent, cmap="viridis",
-                        interpolation="nearest")
+                        interpolation="nearest", vmax=min(0.0, float(np.nanmax(np.log10(shown)))))
     distance = np.where(np.isfinite(field.distance_um), field.distance_um, np.nan)
     finite = distance[np.isfinite(distance)]
     if finite.size and finite.max() > 20.0:
@@ -150,7 +157,7 @@ def plot_field(field, path: Path) -> None:
     axes.set_xlabel("x (µm)")
     axes.set_ylabel("y (µm)")
     axes.set_title(f"chemical field f = 1/d_s ({field.combine}), upscale {field.upscale}")
-    figure.colorbar(image, ax=axes, label="log10 f (1/µm)", shrink=0.8)
+    figure.colorbar(image, ax=axes, label="log10 f (1/µm)", shrink=0.8, extend="max")
     axes.legend(loc="upper right", fontsize=8)
     figure.tight_layout()
     with atomic_path(path) as tmp:
