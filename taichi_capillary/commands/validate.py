@@ -43,9 +43,12 @@ def validate_lbm(args: argparse.Namespace) -> list:
     cases = lbm_validation.channel_cases(quick=args.quick)
     if not args.no_network:
         def network():
-            from taichi_capillary.geometry import resolve_geometry
+            from taichi_capillary import geometry as geometry_module
 
-            geometry = resolve_geometry(None)
+            if not hasattr(geometry_module, "resolve_geometry"):
+                raise ValueError("the built-in bed is not available in this version; "
+                                 "run with --no-network")
+            geometry = geometry_module.resolve_geometry(None)
             return lbm_validation.network_flux_case(geometry.mask, f"default bed {geometry.nx}x"
                                                     f"{geometry.ny}")
         cases.append(network)
