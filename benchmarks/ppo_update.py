@@ -5,7 +5,9 @@ per member) for P = 30 members, 10,000 times per run. This script times, on rand
 shape, one update of the whole population for several epoch/minibatch schedules, and the
 reference: the same schedule run as P separate populations of one (what P independent processes
 would each do, serialised). It also times action sampling for one decision. Ratios > 1 mean the
-population is faster. Numbers are min over repeats (``--repeats``) of ``--threads`` torch threads.
+population is faster. Numbers are min over repeats (``--repeats``) with ``--threads`` torch
+threads, in CPU time of this process by default (``--clock``), which a busy shared machine
+disturbs far less than wall time.
 
 Usage::
 
@@ -49,18 +51,24 @@ def random_rollout(population: int, steps: int, batch: int, device: str) -> Roll
                       ("observations", "actions", "log_probs", "rewards", "values", "last_value")})
 
 
+CLOCKS = {"process": time.process_time, "wall": time.perf_counter}
+"""``process``: CPU seconds of this process (all its threads), robust to other jobs sharing the
+cores; ``wall``: elapsed time (use it on a GPU, where the CPU mostly waits)."""
+CLOCK = CLOCKS["process"]
+
+
 def min_time(function: Callable[[], object], repeats: int, device: str) -> float:
-    """Minimum wall time of ``function()`` over ``repeats`` calls, after one warm-up call."""
+    """Minimum time of ``function()`` on ``CLOCK`` over ``repeats`` calls, after a warm-up."""
     function()
     best = float("inf")
     for _ in range(repeats):
         if device == "cuda":
             torch.cuda.synchronize()
-        start = time.perf_counter()
+        start = CLOCK()
         function()
         if device == "cuda":
             torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - start)
+        best = min(best, CLOCK() - start)
     return best
 
 
@@ -102,7 +110,12 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--repeats", type=int, default=5, help="timed repeats, min taken (5)")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"), help="torch device")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default=None,
+                        help="process (CPU time, default on cpu) or wall (default on cuda)")
     args = parser.parse_args()
+    global CLOCK
+    clock = args.clock or ("wall" if args.device == "cuda" else "process")
+    CLOCK = CLOCKS[clock]
     torch.set_num_threads(args.threads)
     seeds = list(range(args.population))
     rollout = random_rollout(args.population, args.steps, args.batch, args.device)
@@ -115,7 +128,7 @@ def main() -> None:
     }
     print(f"P={args.population} T={args.steps} B={args.batch} "
           f"({args.steps * args.batch} samples/member), torch {torch.__version__}, "
-          f"{args.threads} thread(s), device {args.device}, min of {args.repeats}")
+          f"{args.threads} thread(s), device {args.device}, {clock} time, min of {args.repeats}")
     print(f"{'schedule':38s} {'population':>12s} {'P separate':>12s} {'ratio':>7s} "
           f"{'shared-gen pop':>15s}")
     for name, config in schedules.items():

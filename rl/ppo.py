@@ -60,12 +60,15 @@ METRICS = (
 class PPOConfig:
     """PPO hyperparameters. Defaults are the paper's (SPEC section 6) where it states them.
 
-    Epochs and minibatches: the default is SwarmRL's schedule, 20 full-batch epochs per update
-    (one update per 40-decision episode of 10 robots = 400 samples per member). It is
-    paper-faithful, needs no shuffling (so no generator), and it is cheap for a population: on 2
-    CPU cores one such update for P = 30 members takes about as long as a 4 x 4 minibatched one
-    (``benchmarks/ppo_update.py``; the cost is per gradient step and a step over 400 samples is
-    not dearer than one over 100). Minibatching is available for larger rollouts.
+    Epochs and minibatches: the default is the paper's code (SwarmRL): 20 full-batch epochs per
+    update, one update per 40-decision episode of 10 robots (400 samples per member). We keep it
+    because the learning dynamics at lr 0.002 depend on it and it needs no shuffling (so no
+    generator). Its price, measured by ``benchmarks/ppo_update.py`` for P = 30 on one CPU thread
+    (busy shared machine, CPU time): ~1.1 s per update (20 steps of ~54 ms; the batched matrix
+    products are compute-bound, so it is only ~2x cheaper than 30 separate updates), i.e. ~3
+    CPU-hours per 10,000 episodes for 30 members (~6 CPU-minutes per member). ``epochs=4,
+    minibatches=4`` (CleanRL) costs ~0.28 s (~4x less, 4x cheaper than separate updates) and is
+    the setting to choose when the update dominates; it changes the training, so record it.
     """
 
     learning_rate: float = 0.002
