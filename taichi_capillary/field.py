@@ -19,7 +19,8 @@ Conventions: arrays are ``[j, i]`` on the fine grid, row 0 at the bottom, values
 (``taichi_capillary.sampling`` samples them). ``concentration`` is in 1/µm. Walls and fluid that no
 source can reach have ``concentration = 0`` and ``distance_um = inf``; ``distance_um`` is the
 distance to the *nearest* source (also for ``combine="sum"``), ``distance_per_source_um`` keeps
-every source's own distance.
+every source's own distance. For bilinear sampling right next to walls,
+``ChemicalField.concentration_filled()`` gives a copy whose wall cells hold the nearest fluid value.
 
 Sources are checked before anything is computed: a source outside the domain, inside a wall, or
 in a fluid pocket that is not part of the percolating vessel network (the fluid component that
@@ -169,6 +170,19 @@ class ChemicalField:
     def sample(self, x_um: np.ndarray | float, y_um: np.ndarray | float) -> np.ndarray:
         """Bilinear f at positions (µm), periodic in y (NumPy twin of the particle engine's)."""
         return bilinear_periodic_y_numpy(self.concentration, x_um, y_um, self.dx_um)
+
+    def concentration_filled(self) -> np.ndarray:
+        """f with every wall cell given the value of its nearest fluid cell (float32 [ny, nx]).
+
+        Bilinear sampling within half a fine cell of a wall mixes in the wall cells; with this
+        grid it sees the adjacent fluid value instead of 0. Fluid cells are unchanged.
+        """
+        fluid = self.mask > 0
+        if fluid.all() or not fluid.any():
+            return self.concentration.copy()
+        nearest = ndimage.distance_transform_edt(~fluid, return_distances=False,
+                                                 return_indices=True)
+        return self.concentration[nearest[0], nearest[1]].astype(np.float32)
 
     def concentration_for(self, active: Sequence[bool]) -> np.ndarray:
         """f recombined with only the sources whose ``active`` flag is true (e.g. cleared ones

@@ -23,6 +23,7 @@ from taichi_capillary.field import (
     FieldConfig,
     SourcePlacementError,
     compute_field,
+    fluid_components,
     load_field,
     save_field,
     upscale_mask,
@@ -223,6 +224,30 @@ def test_unreachable_fluid_gets_zero_concentration() -> None:
     assert np.all(field.concentration[pocket] == 0.0)
     assert np.all(np.isinf(field.distance_um[pocket]))
     assert np.all(field.concentration[(field.mask > 0) & ~pocket] > 0.0)
+
+
+def test_filled_concentration_keeps_fluid_and_copies_it_into_walls() -> None:
+    field = _field(straight_channel())
+    filled = field.concentration_filled()
+    fluid = field.mask > 0
+    np.testing.assert_array_equal(filled[fluid], field.concentration[fluid])
+    left_wall = int(round(6.0 / field.dx_um)) - 1        # the wall column next to x = 6 µm
+    np.testing.assert_array_equal(filled[:, left_wall], field.concentration[:, left_wall + 1])
+
+
+def test_fluid_components_join_across_the_seam_and_find_the_spanning_network() -> None:
+    mask = np.zeros((20, 12), dtype=np.uint8)
+    mask[:, 1:3] = 1          # spans bottom to top: the network
+    mask[:4, 6:8] = 1         # touches the bottom only ...
+    mask[15:, 6:8] = 1        # ... and the top only: one component through the seam, not spanning
+    mask[8:11, 10:12] = 1     # an interior pocket
+    labels, percolating = fluid_components(mask)
+    assert labels[0, 6] == labels[-1, 6] != labels[0, 1]
+    assert percolating[labels[5, 1]]
+    assert not percolating[labels[0, 6]] and not percolating[labels[9, 10]]
+    assert len(np.unique(labels[mask > 0])) == 3
+    separate, _ = fluid_components(mask, periodic_y=False)
+    assert separate[0, 6] != separate[-1, 6]
 
 
 def test_upscale_mask_is_nearest_neighbour() -> None:
