@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -129,7 +129,7 @@ class ChemicalField:
     """How several sources were combined ("sum" or "nearest")."""
     floor_um: float = 0.0
     """The floor applied to d_s, in µm."""
-    distance_per_source_um: np.ndarray = field(default=None)  # type: ignore[assignment]
+    distance_per_source_um: np.ndarray | None = None
     """float32 [K, ny, nx]: each source's own geodesic distance (inf where unreachable)."""
 
     def __post_init__(self) -> None:
