@@ -61,22 +61,21 @@ def test_step_cap_before_steady_state_reports_unconverged(taichi_cpu):
 def test_steady_flow_depends_only_on_force_over_viscosity(taichi_cpu):
     import lbm
 
-    rng = np.random.default_rng(0)
-    mask = np.ones((24, 20), dtype=np.uint8)
-    mask[rng.random(mask.shape) < 0.15] = 0
-    mask[:, 8:12] = 1  # an open vertical path
+    mask = np.ones((24, 20), dtype=np.uint8)  # a periodic channel with three obstacles
+    mask[5:9, 3:7] = 0
+    mask[14:20, 10:16] = 0
+    mask[2:4, 14:18] = 0
     fields = []
     # A tiny force keeps inertia (Reynolds number ~1e-7) below the tolerance of the comparison.
     for viscosity in (0.1, 0.3):
         config = lbm.SolverConfig(viscosity_lu=viscosity, force_lu=1e-8 * viscosity,
-                                  tolerance=1e-11, max_steps=100_000)
+                                  tolerance=1e-12, max_steps=100_000)
         result = lbm.solve_steady(mask, config)
         assert result.converged
         fields.append(result.velocity)
     scale = np.abs(fields[0]).max()
-    # Measured 6e-4 (second-order effects of the forcing); a Lambda that moved with tau would
-    # shift the walls and change the field by percents in these 1-4 px gaps.
-    assert np.abs(fields[0] - fields[1]).max() / scale < 2e-3
+    # Measured 7e-8; BGK-like rates (Lambda = (tau - 1/2)^2, moving with tau) differ by 25 %.
+    assert np.abs(fields[0] - fields[1]).max() / scale < 1e-6
 
 
 def test_warm_start_from_steady_state_is_already_steady(taichi_cpu):
