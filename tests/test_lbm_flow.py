@@ -127,3 +127,32 @@ def test_depth_option_rejects_nonsense():
     assert _depth("none") is None and _depth("7.94") == pytest.approx(7.94)
     with pytest.raises(argparse.ArgumentTypeError, match="positive"):
         _depth("-3")
+
+
+@pytest.mark.slow
+def test_default_bed_f32_matches_f64(taichi_cpu, default_flow):
+    from taichi_capillary.flow import solve_flow
+
+    single = solve_flow(_resolve_geometry()(None), precision="f32")
+    scale = np.abs(default_flow.velocity_lattice).max()
+    difference = np.abs(single.velocity_lattice - default_flow.velocity_lattice).max()
+    assert difference / scale < 1e-4
+
+
+def _cuda_available() -> bool:
+    from taichi_capillary.runtime import cuda_available
+
+    return cuda_available()
+
+
+@pytest.mark.skipif(not _cuda_available(), reason="needs a CUDA GPU")
+def test_validate_lbm_passes_on_cuda():
+    import subprocess
+    import sys
+
+    # A separate process: this session's Taichi runs on the CPU.
+    completed = subprocess.run(
+        [sys.executable, "-m", "taichi_capillary.cli", "validate", "lbm", "--quick",
+         "--no-network", "--arch", "cuda"], capture_output=True, text=True, timeout=600,
+    )
+    assert completed.returncode == 0, completed.stdout + completed.stderr
