@@ -66,14 +66,15 @@ def flow_cache_key(geometry: Any, solver_settings: dict[str, Any]) -> str:
 def cached_flow(geometry: Any, depth_um: float | None, arch: str = "auto",
                 progress: bool = True) -> Any:
     """The default steady flow of ``geometry``, solved once and then read from the cache."""
-    from taichi_capillary.flow import load_flow, save_flow, solve_flow
+    from taichi_capillary.flow import FlowConfig, load_flow, save_flow, solve_flow
 
-    settings = {"depth_um": depth_um, "precision": "f64", "solver": "default"}
+    settings = to_dict(FlowConfig(depth_um=depth_um, precision="f64"))
+    settings.pop("arch")  # the backend does not change the answer
     path = cache_dir() / f"flow-{flow_cache_key(geometry, settings)}.h5"
     if path.exists():
         return load_flow(path)
     flow = solve_flow(geometry, depth_um=depth_um, precision="f64", arch=arch, progress=progress)
-    save_flow(path, flow, {"geometry": geometry.name, **settings})
+    save_flow(path, flow)
     return flow
 
 
