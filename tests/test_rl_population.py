@@ -127,14 +127,36 @@ def test_on_policy_population_training_equals_separate_runs():
 
 
 def test_same_seed_gives_bitwise_identical_training_with_one_or_two_threads():
+    """At the trainer's sizes (128-wide layers, 400 samples per member), where matrix products
+    and reductions are big enough for torch to split them across threads."""
+    seeds, config = [3, 7], PPOConfig(epochs=1, minibatches=2, max_grad_norm=0.5)
+    generator = torch.Generator().manual_seed(5)
+    shape = (len(seeds), 40, 10)
+    observations = torch.randn(*shape, 1, generator=generator)
+    actions = torch.randint(0, 4, shape, generator=generator)
+    rewards = torch.rand(shape, generator=generator)
+
+    def train():
+        model = PopulationActorCritic(len(seeds), 1, 4, seeds=seeds)
+        optimiser = make_optimiser(model, config)
+        shuffle = member_generators(seeds, SHUFFLE_STREAM)
+        for _ in range(2):
+            with torch.no_grad():
+                log_p = torch.log_softmax(model.actor(observations), -1)
+                rollout = Rollout(
+                    observations=observations, actions=actions, rewards=rewards,
+                    log_probs=log_p.gather(-1, actions[..., None]).squeeze(-1),
+                    values=model.critic(observations), last_value=model.critic(observations[:, 0]),
+                )
+            ppo_update(model, optimiser, rollout, config, shuffle)
+        return model.state_dict()
+
     threads = torch.get_num_threads()
-    config = SCHEDULES["minibatched_clipped"]
     try:
         torch.set_num_threads(1)
-        one = train_on_fixed_data([3, 7], config, updates=2, dtype=torch.float32)[0]
+        one = train()
         torch.set_num_threads(2)
-        two = train_on_fixed_data([3, 7], config, updates=2, dtype=torch.float32)[0]
-        again = train_on_fixed_data([3, 7], config, updates=2, dtype=torch.float32)[0]
+        two, again = train(), train()
     finally:
         torch.set_num_threads(threads)
     for name in one:
