@@ -1,0 +1,79 @@
+"""Closed forms for overdamped (active) Brownian motion in 2-D (SPEC sections 1 and 5).
+
+Friction of a sphere of radius a: gamma_t = 6 pi mu a, gamma_r = 8 pi mu a^3; D = kT / gamma.
+Units: radius in µm, viscosity in Pa s, temperature in K; D_t in µm^2/s, D_r in 1/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+BOLTZMANN_J_PER_K = 1.380649e-23
+BODY_TEMPERATURE_K = 310.15
+WATER_VISCOSITY_PA_S = 0.89e-3
+
+
+def translational_diffusion_um2_per_s(
+    radius_um: float, temperature_k: float = BODY_TEMPERATURE_K,
+    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
+) -> float:
+    """D_t = kT / (6 pi mu a) in µm^2/s."""
+    kt = BOLTZMANN_J_PER_K * temperature_k
+    return kt / (6.0 * math.pi * viscosity_pa_s * radius_um * 1e-6) * 1e12
+
+
+def rotational_diffusion_per_s(
+    radius_um: float, temperature_k: float = BODY_TEMPERATURE_K,
+    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
+) -> float:
+    """D_r = kT / (8 pi mu a^3) in 1/s."""
+    kt = BOLTZMANN_J_PER_K * temperature_k
+    return kt / (8.0 * math.pi * viscosity_pa_s * (radius_um * 1e-6) ** 3)
+
+
+def free_msd_um2(time_s, diffusion_um2_per_s: float):
+    """Mean squared displacement of free 2-D diffusion: 4 D_t t."""
+    return 4.0 * diffusion_um2_per_s * np.asarray(time_s, dtype=float)
+
+
+def orientation_correlation(time_s, rotational_diffusion: float):
+    """<cos(theta(t) - theta(0))> = exp(-D_r t) for free rotational diffusion in 2-D."""
+    return np.exp(-rotational_diffusion * np.asarray(time_s, dtype=float))
+
+
+def active_brownian_msd_um2(time_s, diffusion_um2_per_s: float, rotational_diffusion: float,
+                            speed_um_per_s: float):
+    """2-D active Brownian particle MSD.
+
+    4 D_t t + (2 v^2 / D_r^2) (D_r t + exp(-D_r t) - 1).
+    """
+    t = np.asarray(time_s, dtype=float)
+    dr = rotational_diffusion
+    return (4.0 * diffusion_um2_per_s * t
+            + 2.0 * speed_um_per_s ** 2 / dr ** 2 * (dr * t + np.exp(-dr * t) - 1.0))
+
+
+def active_brownian_msd_discrete_um2(n_steps, dt_s: float, diffusion_um2_per_s: float,
+                                     rotational_diffusion: float, speed_um_per_s: float):
+    """Exact MSD of the Euler–Maruyama ABP after ``n_steps`` (position moved with theta_n).
+
+    4 D_t n dt + v^2 dt^2 S_n, S_n = n (1+q)/(1-q) - 2 q (1 - q^n)/(1-q)^2, q = exp(-D_r dt).
+    """
+    n = np.asarray(n_steps, dtype=float)
+    q = math.exp(-rotational_diffusion * dt_s)
+    s = n * (1 + q) / (1 - q) - 2 * q * (1 - q ** n) / (1 - q) ** 2
+    return 4.0 * diffusion_um2_per_s * n * dt_s + speed_um_per_s ** 2 * dt_s ** 2 * s
+
+
+def translational_peclet(radius_um: float, speed_um_per_s: float,
+                         diffusion_um2_per_s: float) -> float:
+    """Pe_t = v 2a / D_t."""
+    return speed_um_per_s * 2.0 * radius_um / diffusion_um2_per_s
+
+
+def rotational_peclet(radius_um: float, speed_um_per_s: float,
+                      rotational_diffusion: float) -> float:
+    """Pe_r = v / (2a D_r)."""
+    return speed_um_per_s / (2.0 * radius_um * rotational_diffusion)

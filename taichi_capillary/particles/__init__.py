@@ -1,0 +1,19 @@
+"""Batched Brownian dynamics of microrobots and red blood cells (SPEC section 5).
+
+``config`` (SystemConfig, ParticleConfig), ``rng`` (Philox counter RNG), ``walls`` (signed
+distance, normal, grid lookups), ``forces`` (WCA), ``kernels`` (Taichi loops), ``reference``
+(NumPy twin of one step) and ``engine`` (``ParticleEngine``). Importing does not initialise Taichi.
+"""
+
+from taichi_capillary.particles.config import ParticleConfig, SystemConfig
+from taichi_capillary.particles.engine import (
+    ACTION_IDLE,
+    ACTION_ROTATE_CCW,
+    ACTION_ROTATE_CW,
+    ACTION_TRANSLATE,
+    COUNTER_NAMES,
+    ParticleEngine,
+)
+
+__all__ = ["ACTION_IDLE", "ACTION_ROTATE_CCW", "ACTION_ROTATE_CW", "ACTION_TRANSLATE",
+           "COUNTER_NAMES", "ParticleConfig", "ParticleEngine", "SystemConfig"]

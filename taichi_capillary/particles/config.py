@@ -1,0 +1,129 @@
+"""Configuration of the Brownian-dynamics particle system (SPEC section 5).
+
+``SystemConfig`` fixes everything shared by all environments of one engine (time step, thermal
+constants, RBC population, robustness knobs, start region, open-box size); ``ParticleConfig``
+holds the robot defaults that may differ per environment (radius, swim speed, flow scale), which
+``ParticleEngine.set_env_parameters`` can override env by env.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from taichi_capillary.config import require
+
+BOLTZMANN_J_PER_K = 1.380649e-23
+"""Boltzmann constant (exact SI value)."""
+
+
+@dataclass(frozen=True)
+class ParticleConfig:
+    """Default robot parameters (each environment may override them)."""
+
+    radius_um: float = 1.4
+    """Robot radius a in µm (training configuration: 1.4 µm)."""
+    speed_bl_per_s: float = 2.5
+    """Swim speed in body lengths (2a) per second; v = speed_bl_per_s * 2a µm/s."""
+    flow_scale: float = 0.1
+    """Mean flow speed as a fraction of the robots' swim speed (SPEC: 10 %)."""
+
+    def __post_init__(self) -> None:
+        require(self.radius_um > 0, f"radius_um must be positive, got {self.radius_um}")
+        require(self.speed_bl_per_s >= 0,
+                f"speed_bl_per_s must be >= 0, got {self.speed_bl_per_s}")
+        require(self.flow_scale >= 0, f"flow_scale must be >= 0, got {self.flow_scale}")
+
+
+@dataclass(frozen=True)
+class SystemConfig:
+    """Everything shared by the environments of one ``ParticleEngine``."""
+
+    n_robots: int = 10
+    """Number of robots per environment (particles 0 .. n_robots-1)."""
+    rbc_count: int | None = None
+    """Number of red blood cells per environment; None derives it from ``rbc_area_fraction``."""
+    rbc_area_fraction: float = 0.15
+    """RBC area (N pi a_rbc^2) as a fraction of the lumen (fluid) area, used when rbc_count is
+    None (default bed: 15 % gives about 116)."""
+    rbc_radius_um: float = 1.5
+    """Effective RBC radius in µm."""
+    dt_s: float = 0.002
+    """Euler–Maruyama time step in s."""
+    temperature_k: float = 310.15
+    """Temperature in K (0 switches thermal noise and the kT-scaled WCA off)."""
+    viscosity_pa_s: float = 0.89e-3
+    """Solvent viscosity in Pa s (plasma: 1.2e-3)."""
+    wca_epsilon_kt: float = 1.0
+    """WCA strength V0 in units of kT (SPEC: 1)."""
+    rotation_rate_rad_s: float = 10.472
+    """Robot turning rate while rotating, rad/s (600 deg/s); CCW positive."""
+    displacement_cap_fraction: float = 0.1
+    """Cap on the deterministic (force + swim) displacement per step, as a fraction of the
+    particle radius; every capped step is counted."""
+    force_extrapolation_fraction: float = 0.8
+    """Below this fraction of sigma the WCA force (pair and wall) is held at its value there, so
+    that a deep overlap gives a large but finite push."""
+    wall_pushback_fraction: float = 0.3
+    """A particle whose centre ends a step closer than this fraction of its radius to the wall
+    (or inside it) is moved back out along the wall normal to that distance; counted."""
+    wall_normal_smoothing_px: float = 1.0
+    """Gaussian smoothing (pixels) of the signed distance before its gradient gives the normal."""
+    neighbour_skin_um: float = 1.0
+    """Verlet-list skin in µm: lists hold pairs within cutoff + skin and are rebuilt when some
+    particle has moved more than skin/2 since the last build."""
+    neighbour_capacity: int = 32
+    """Verlet-list slots per particle; a particle that overflows falls back to all pairs
+    (correct, slower; counted)."""
+    rbc_rotational_diffusion: bool = False
+    """Also integrate the (physically inert) orientation of the RBCs; off saves one Gaussian
+    per RBC per step and leaves their recorded orientation constant."""
+    robot_start_y_min_fraction: float = 0.5
+    """Robots start with y >= this fraction of the domain height (SPEC: the upper half)."""
+    robot_start_y_max_fraction: float = 1.0
+    """Robots start with y <= this fraction of the domain height."""
+    placement_attempts: int = 200000
+    """Rejection-sampling attempts per particle before a reset reports failure."""
+    open_box_width_um: float = 200.0
+    """Width of the wall-free box used when no geometry is given (periodic in x and y)."""
+    open_box_height_um: float = 184.13
+    """Height of the wall-free box used when no geometry is given."""
+    robot: ParticleConfig = field(default_factory=ParticleConfig)
+    """Default robot parameters for every environment."""
+
+    def __post_init__(self) -> None:
+        require(self.n_robots >= 0, f"n_robots must be >= 0, got {self.n_robots}")
+        require(self.rbc_count is None or self.rbc_count >= 0,
+                f"rbc_count must be >= 0 or None, got {self.rbc_count}")
+        require(0 <= self.rbc_area_fraction < 0.9,
+                f"rbc_area_fraction must be in [0, 0.9), got {self.rbc_area_fraction}")
+        require(self.rbc_radius_um > 0, "rbc_radius_um must be positive")
+        require(self.dt_s > 0, f"dt_s must be positive, got {self.dt_s}")
+        require(self.temperature_k >= 0, "temperature_k must be >= 0")
+        require(self.viscosity_pa_s > 0, "viscosity_pa_s must be positive")
+        require(self.wca_epsilon_kt >= 0, "wca_epsilon_kt must be >= 0")
+        require(0 < self.displacement_cap_fraction <= 1,
+                "displacement_cap_fraction must be in (0, 1]")
+        require(0 < self.force_extrapolation_fraction < 1,
+                "force_extrapolation_fraction must be in (0, 1)")
+        require(0 <= self.wall_pushback_fraction < 1, "wall_pushback_fraction must be in [0, 1)")
+        require(self.wall_normal_smoothing_px >= 0, "wall_normal_smoothing_px must be >= 0")
+        require(self.neighbour_skin_um > 0, "neighbour_skin_um must be positive")
+        require(1 <= self.neighbour_capacity <= 256, "neighbour_capacity must be in [1, 256]")
+        require(0 <= self.robot_start_y_min_fraction < self.robot_start_y_max_fraction <= 1,
+                "need 0 <= robot_start_y_min_fraction < robot_start_y_max_fraction <= 1")
+        require(self.placement_attempts >= 1, "placement_attempts must be >= 1")
+        require(self.open_box_width_um > 0 and self.open_box_height_um > 0,
+                "the open box size must be positive")
+
+    @property
+    def kt_j(self) -> float:
+        """Thermal energy kT in J."""
+        return BOLTZMANN_J_PER_K * self.temperature_k
+
+    def resolved_rbc_count(self, lumen_area_um2: float) -> int:
+        """RBCs per environment: ``rbc_count`` or round(fraction * lumen / (pi a_rbc^2))."""
+        if self.rbc_count is not None:
+            return int(self.rbc_count)
+        return int(round(self.rbc_area_fraction * lumen_area_um2
+                         / (math.pi * self.rbc_radius_um ** 2)))

@@ -1,0 +1,379 @@
+"""``ParticleEngine``: batched Brownian dynamics of robots and RBCs, state in torch tensors.
+
+One engine holds E independent environments of N = n_robots + n_rbc particles in one geometry
+(or a wall-free box periodic in x and y), with one flow field and one chemical field shared by all
+environments. Each environment has its own robot radius, swim speed, flow scale and seed.
+All state lives in torch tensors on the Taichi device that the kernels read and write in place.
+
+Example::
+
+    init_taichi("cpu")
+    engine = ParticleEngine(SystemConfig(), geometry, flow, field, n_envs=64)
+    engine.set_env_parameters(radius_um=torch.full((64,), 1.4), seed=torch.arange(64))
+    engine.reset()
+    engine.advance(torch.zeros(64, 10, dtype=torch.int32), n_steps=50)
+    engine.position_um  # [64, N, 2]
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from taichi_capillary.particles import kernels
+from taichi_capillary.particles.config import SystemConfig
+from taichi_capillary.particles.walls import (
+    packed_grids,
+    signed_distance_um,
+    wall_normal,
+)
+from taichi_capillary.runtime import current_arch
+
+ACTION_TRANSLATE = 0
+ACTION_ROTATE_CCW = 1
+ACTION_ROTATE_CW = 2
+ACTION_IDLE = 3
+
+COUNTER_NAMES = ("displacement_caps", "wall_pushbacks", "neighbour_list_builds",
+                 "neighbour_list_overflows")
+
+
+class ParticleEngine:
+    """Batched overdamped Langevin dynamics (SPEC section 5) for ``n_envs`` environments.
+
+    Args:
+        config: the system configuration shared by all environments.
+        geometry: a ``Geometry`` (mask ``[j, i]``, ``dx_um``) or None for the open box (periodic
+            in x and y, no walls; its size is the flow grid's extent when a flow is given, else
+            ``config.open_box_width_um x open_box_height_um``).
+        flow: an object with ``velocity [j, i, 2]`` normalised to mean fluid speed 1 and
+            ``dx_um`` (``FlowField``), or None for no flow.
+        concentration: an object with ``concentration [j, i]`` and ``dx_um`` (``ChemicalField``)
+            for :meth:`robot_concentration`, or None.
+        n_envs: number of environments E.
+        device: torch device of the state; must match Taichi's arch ("cpu" or "cuda").
+    """
+
+    def __init__(self, config: SystemConfig, geometry: Any | None, flow: Any | None,
+                 concentration: Any | None, n_envs: int, device: str = "cpu") -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        arch = current_arch()
+        if arch is None:
+            raise RuntimeError("Taichi is not initialised: call "
+                               "taichi_capillary.runtime.init_taichi(arch) first")
+        if torch.device(device).type != arch:
+            raise ValueError(f"device {device!r} does not match Taichi's arch {arch!r}; the state "
+                             f"is shared zero-copy, so create the engine with device={arch!r}")
+        self.config = config
+        self.n_envs = int(n_envs)
+        self.device = torch.device(device)
+        self._setup_domain(geometry, flow)
+        self.n_robots = int(config.n_robots)
+        self.n_rbc = config.resolved_rbc_count(self.lumen_area_um2)
+        self.n_particles = self.n_robots + self.n_rbc
+        if self.n_particles < 1:
+            raise ValueError("the system has no particles: set n_robots and/or rbc_count > 0")
+        self._setup_concentration(concentration)
+        self._allocate()
+        robot = config.robot
+        self.set_env_parameters(
+            radius_um=torch.full((n_envs,), robot.radius_um, dtype=torch.float64),
+            speed_bl_per_s=torch.full((n_envs,), robot.speed_bl_per_s, dtype=torch.float64),
+            flow_scale=torch.full((n_envs,), robot.flow_scale, dtype=torch.float64),
+            seed=torch.arange(n_envs, dtype=torch.int64),
+        )
+
+    # ------------------------------------------------------------------------------------------
+    # Setup
+    # ------------------------------------------------------------------------------------------
+
+    def _setup_domain(self, geometry: Any | None, flow: Any | None) -> None:
+        velocity = None if flow is None else np.asarray(flow.velocity, dtype=np.float32)
+        if velocity is not None and (velocity.ndim != 3 or velocity.shape[2] != 2):
+            raise ValueError(f"flow.velocity must be [ny, nx, 2], got shape {velocity.shape}")
+        if geometry is not None:
+            mask = np.asarray(geometry.mask)
+            self.dx_um = float(geometry.dx_um)
+            self.periodic_x = 0
+            self.has_walls = 1
+            ny, nx = mask.shape
+            if velocity is not None:
+                if velocity.shape[:2] != mask.shape:
+                    raise ValueError(
+                        f"the flow grid {velocity.shape[:2]} does not match the geometry mask "
+                        f"{mask.shape}; solve the flow on this geometry (capillary lbm solve)")
+                if abs(float(flow.dx_um) - self.dx_um) > 1e-6 * self.dx_um:
+                    raise ValueError(f"flow dx_um {flow.dx_um} differs from geometry dx_um "
+                                     f"{self.dx_um}")
+            sdf = signed_distance_um(mask, self.dx_um)
+            normal = wall_normal(sdf, self.dx_um, self.config.wall_normal_smoothing_px)
+            self.lumen_area_um2 = float((mask != 0).sum()) * self.dx_um ** 2
+            grid = packed_grids(sdf, velocity, (ny, nx))
+            self.signed_distance = sdf
+        else:
+            self.periodic_x = 1
+            self.has_walls = 0
+            if velocity is not None:
+                self.dx_um = float(flow.dx_um)
+                ny, nx = velocity.shape[:2]
+                if nx < 2 or ny < 2:
+                    raise ValueError("an open-box flow grid needs at least 2 x 2 cells")
+            else:
+                ny, nx = 2, 2
+                self.dx_um = self.config.open_box_width_um / 2
+            grid = packed_grids(None, velocity, (ny, nx))
+            normal = np.zeros((ny, nx, 2), dtype=np.float32)
+            self.signed_distance = None
+        self.nx, self.ny = nx, ny
+        if geometry is None and velocity is None:
+            self.width_um = self.config.open_box_width_um
+            self.height_um = self.config.open_box_height_um
+        else:
+            self.width_um = nx * self.dx_um
+            self.height_um = ny * self.dx_um
+        if geometry is None:
+            self.lumen_area_um2 = self.width_um * self.height_um
+        self.has_grid = 1 if (self.has_walls or velocity is not None) else 0
+        self._grid = torch.from_numpy(np.ascontiguousarray(grid)).to(self.device)
+        self._normal = torch.from_numpy(np.ascontiguousarray(normal, dtype=np.float32)).to(
+            self.device)
+
+    def _setup_concentration(self, concentration: Any | None) -> None:
+        self._concentration = None
+        if concentration is None:
+            return
+        values = np.asarray(concentration.concentration, dtype=np.float32)
+        dx = float(concentration.dx_um)
+        if values.ndim != 2 or values.shape[1] < 2:
+            raise ValueError(f"concentration must be [ny, nx] with nx >= 2, got {values.shape}")
+        extent = (values.shape[1] * dx, values.shape[0] * dx)
+        if (abs(extent[0] - self.width_um) > 1e-3 * self.width_um
+                or abs(extent[1] - self.height_um) > 1e-3 * self.height_um):
+            raise ValueError(
+                f"the chemical field covers {extent[0]:.3f} x {extent[1]:.3f} µm but the domain "
+                f"is {self.width_um:.3f} x {self.height_um:.3f} µm; compute the field on this "
+                "geometry")
+        self._concentration = torch.from_numpy(np.ascontiguousarray(values)).to(self.device)
+        self._concentration_inv_dx = 1.0 / dx
+
+    def _allocate(self) -> None:
+        e, n = self.n_envs, self.n_particles
+        capacity = int(self.config.neighbour_capacity)
+        options = {"device": self.device}
+        self.position_um = torch.zeros((e, n, 2), dtype=torch.float32, **options)
+        """Positions [E, N, 2] in µm, wrapped into the domain (robots first)."""
+        self.orientation_rad = torch.zeros((e, n), dtype=torch.float32, **options)
+        """Orientations [E, N] in rad (unwrapped: they accumulate turns)."""
+        self.y_unwrapped_um = torch.zeros((e, n), dtype=torch.float64, **options)
+        """y [E, N] in µm without the periodic wrap (image count x height + y)."""
+        self.image = torch.zeros((e, n), dtype=torch.int32, **options)
+        """Periodic images crossed in y [E, N] (+1 per crossing of the top)."""
+        self.step = torch.zeros(e, dtype=torch.int64, **options)
+        """Steps integrated per environment (feeds the random-number counter)."""
+        self.reset_count = torch.zeros(e, dtype=torch.int64, **options)
+        """Resets per environment (feeds the placement counter)."""
+        self._counters = torch.zeros((e, kernels.N_COUNTERS), dtype=torch.int64, **options)
+        self._params = torch.zeros((e, n, 4), dtype=torch.float32, **options)
+        self._env_params = torch.zeros((e, 4), dtype=torch.float32, **options)
+        self._seed = torch.zeros(e, dtype=torch.int64, **options)
+        self._neighbours = torch.zeros((e, n, capacity), dtype=torch.int32, **options)
+        self._neighbour_count = torch.full((e, n), -1, dtype=torch.int32, **options)
+        self._reference = torch.zeros((e, n, 2), dtype=torch.float32, **options)
+        self._force = torch.zeros((e, n, 2), dtype=torch.float32, **options)
+        self._lookup = torch.zeros((e, n, 4), dtype=torch.float32, **options)
+        self._failures = torch.zeros(e, dtype=torch.int32, **options)
+        self._idle = torch.full((e, max(self.n_robots, 1)), ACTION_IDLE, dtype=torch.int32,
+                                **options)
+        self.is_robot = torch.zeros(n, dtype=torch.bool)
+        """[N] True for the robots (particles 0 .. n_robots-1)."""
+        self.is_robot[: self.n_robots] = True
+
+    # ------------------------------------------------------------------------------------------
+    # Parameters
+    # ------------------------------------------------------------------------------------------
+
+    def _per_env(self, value: Any, name: str, dtype: torch.dtype) -> torch.Tensor | None:
+        if value is None:
+            return None
+        tensor = torch.as_tensor(value, dtype=dtype).to("cpu")
+        if tensor.ndim == 0:
+            tensor = tensor.expand(self.n_envs)
+        if tensor.shape != (self.n_envs,):
+            raise ValueError(f"{name} must have shape [{self.n_envs}] (one value per env), "
+                             f"got {tuple(tensor.shape)}")
+        return tensor.clone()
+
+    def set_env_parameters(self, radius_um: Any = None, speed_bl_per_s: Any = None,
+                           flow_scale: Any = None, seed: Any = None) -> None:
+        """Set per-environment robot radius (µm), swim speed (body lengths/s), flow scale
+        (fraction of the swim speed) and seed; arguments left None keep their values."""
+        radius = self._per_env(radius_um, "radius_um", torch.float64)
+        speed = self._per_env(speed_bl_per_s, "speed_bl_per_s", torch.float64)
+        scale = self._per_env(flow_scale, "flow_scale", torch.float64)
+        seeds = self._per_env(seed, "seed", torch.int64)
+        current = getattr(self, "_robot_settings", None)
+        if current is None:
+            current = {"radius": radius, "speed": speed, "scale": scale}
+        settings = {"radius": current["radius"] if radius is None else radius,
+                    "speed": current["speed"] if speed is None else speed,
+                    "scale": current["scale"] if scale is None else scale}
+        if bool((settings["radius"] <= 0).any()):
+            raise ValueError("radius_um must be positive for every env")
+        if bool((settings["speed"] < 0).any()) or bool((settings["scale"] < 0).any()):
+            raise ValueError("speed_bl_per_s and flow_scale must be >= 0 for every env")
+        if seeds is not None:
+            if bool((seeds < 0).any()):
+                raise ValueError("seeds must be non-negative")
+            self._seed.copy_(seeds)
+        self._robot_settings = settings
+        self._update_parameters()
+
+    def _update_parameters(self) -> None:
+        cfg = self.config
+        settings = self._robot_settings
+        radius = torch.full((self.n_envs, self.n_particles), cfg.rbc_radius_um,
+                            dtype=torch.float64)
+        radius[:, : self.n_robots] = settings["radius"][:, None]
+        kt = cfg.kt_j
+        gamma_t = 6 * math.pi * cfg.viscosity_pa_s * radius * 1e-6
+        gamma_r = 8 * math.pi * cfg.viscosity_pa_s * (radius * 1e-6) ** 3
+        diffusion_t = kt / gamma_t * 1e12  # µm^2/s
+        diffusion_r = kt / gamma_r  # 1/s
+        dt = cfg.dt_s
+        params = torch.stack([radius, diffusion_t * dt, torch.sqrt(2 * diffusion_t * dt),
+                              torch.sqrt(2 * diffusion_r * dt)], dim=-1)
+        swim = settings["speed"] * 2 * settings["radius"]  # µm/s
+        env = torch.stack([swim * dt, torch.full_like(swim, cfg.rotation_rate_rad_s * dt),
+                           settings["scale"] * swim * dt, torch.zeros_like(swim)], dim=-1)
+        self._params.copy_(params.to(torch.float32))
+        self._env_params.copy_(env.to(torch.float32))
+        self._neighbour_count.fill_(-1)  # radii may have changed: rebuild the Verlet lists
+        self.radius_um = radius.to(torch.float32).to(self.device)
+        """Particle radii [E, N] in µm."""
+        self.translational_diffusion_um2_per_s = diffusion_t
+        """D_t per particle [E, N] (float64, CPU)."""
+        self.rotational_diffusion_per_s = diffusion_r
+        """D_r per particle [E, N] (float64, CPU)."""
+        self.swim_speed_um_per_s = swim
+        """Robot swim speed v = n 2a per env [E] (float64, CPU)."""
+
+    # ------------------------------------------------------------------------------------------
+    # Dynamics
+    # ------------------------------------------------------------------------------------------
+
+    def _env_mask(self, env_mask: Any | None) -> torch.Tensor:
+        if env_mask is None:
+            return torch.ones(self.n_envs, dtype=torch.int32, device=self.device)
+        mask = torch.as_tensor(env_mask, device=self.device)
+        if mask.shape != (self.n_envs,):
+            raise ValueError(f"env_mask must have shape [{self.n_envs}], got {tuple(mask.shape)}")
+        return mask.to(torch.int32).contiguous()
+
+    def reset(self, env_mask: Any | None = None) -> None:
+        """Overlap-free random start for the selected envs (all if None); robots in the start
+        region. Deterministic for the env's seed and reset count. The step counter continues, so
+        the noise after a reset never repeats earlier noise."""
+        mask = self._env_mask(env_mask)
+        cfg = self.config
+        kernels.place_kernel(
+            self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
+            self._params, mask, self._seed, self.reset_count, self._failures, self._grid,
+            self._neighbour_count, self.n_robots, self.width_um, self.height_um,
+            1.0 / self.dx_um, self.periodic_x, self.has_walls,
+            cfg.robot_start_y_min_fraction * self.height_um,
+            cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts)
+        failed = int((self._failures * mask).sum())
+        if failed:
+            raise ValueError(
+                f"could not place {failed} particle(s) without overlap after "
+                f"{cfg.placement_attempts} attempts each; lower rbc_count / rbc_area_fraction "
+                "or the number of robots, or widen the robot start region")
+
+    def _actions(self, actions: Any | None) -> torch.Tensor:
+        if actions is None or self.n_robots == 0:
+            return self._idle
+        tensor = torch.as_tensor(actions, device=self.device)
+        if tensor.shape != (self.n_envs, self.n_robots):
+            raise ValueError(f"actions must have shape [{self.n_envs}, {self.n_robots}] "
+                             f"(envs, robots), got {tuple(tensor.shape)}")
+        if tensor.dtype != torch.int32:
+            tensor = tensor.to(torch.int32)
+        return tensor.contiguous()
+
+    def advance(self, actions: Any | None, n_steps: int) -> None:
+        """Integrate ``n_steps`` steps with the robots' actions held fixed (one kernel launch).
+
+        Args:
+            actions: int [E, n_robots]: 0 translate, 1 rotate CCW, 2 rotate CW, 3 idle
+                (None: all idle). Values outside 0..3 act as idle.
+            n_steps: number of time steps (>= 0).
+        """
+        if n_steps < 0:
+            raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+        if n_steps == 0:
+            return
+        cfg = self.config
+        epsilon = cfg.wca_epsilon_kt
+        kernels.advance_kernel(
+            self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
+            self._params, self._env_params, self._actions(actions), self._seed, self.step,
+            self._counters, self._grid, self._normal, self._neighbours, self._neighbour_count,
+            self._reference, self._force, self._lookup, int(n_steps), self.n_robots,
+            self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
+            self.has_grid, epsilon, cfg.force_extrapolation_fraction,
+            cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
+            int(cfg.rbc_rotational_diffusion))
+
+    def robot_concentration(self) -> torch.Tensor:
+        """The chemical field f sampled (bilinear) at the robot positions, [E, n_robots]."""
+        if self._concentration is None:
+            raise ValueError("the engine was built without a chemical field (concentration=None)")
+        out = torch.zeros((self.n_envs, max(self.n_robots, 1)), dtype=torch.float32,
+                          device=self.device)
+        if self.n_robots:
+            kernels.sample_robots_kernel(self.position_um, self._concentration,
+                                         self._concentration_inv_dx, self.periodic_x,
+                                         self.n_robots, out)
+        return out[:, : self.n_robots]
+
+    # ------------------------------------------------------------------------------------------
+    # Read-outs
+    # ------------------------------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> torch.Tensor:
+        """Simulated time per environment [E] (steps x dt)."""
+        return self.step.to(torch.float64) * self.config.dt_s
+
+    @property
+    def counters(self) -> dict[str, torch.Tensor]:
+        """Safety counters per env [E] (int64): displacement caps, wall push-backs, Verlet-list
+        builds and overflows, accumulated since construction."""
+        return {name: self._counters[:, k].clone() for k, name in enumerate(COUNTER_NAMES)}
+
+    def position_unwrapped_um(self) -> torch.Tensor:
+        """Positions [E, N, 2] (float64) with y unwrapped."""
+        out = self.position_um.to(torch.float64)
+        out[..., 1] = self.y_unwrapped_um
+        return out
+
+    def signed_distance_at(self, position_um: torch.Tensor) -> np.ndarray:
+        """Signed wall distance (µm, NumPy bilinear) at positions [..., 2]; +inf without walls."""
+        from taichi_capillary.particles.walls import sample_grid_numpy
+
+        points = np.asarray(position_um.detach().cpu(), dtype=np.float64)
+        if self.signed_distance is None:
+            return np.full(points.shape[:-1], np.inf)
+        return sample_grid_numpy(self.signed_distance, points[..., 0], points[..., 1],
+                                 self.dx_um, periodic_x=False)
+
+    def describe(self) -> dict[str, Any]:
+        """Domain and population summary (for output attributes)."""
+        return {"n_envs": self.n_envs, "n_robots": self.n_robots, "n_rbc": self.n_rbc,
+                "width_um": self.width_um, "height_um": self.height_um, "dx_um": self.dx_um,
+                "walls": bool(self.has_walls), "periodic_x": bool(self.periodic_x),
+                "lumen_area_um2": self.lumen_area_um2}

@@ -1,0 +1,124 @@
+"""Weeks–Chandler–Andersen repulsion between particles and against walls (SPEC section 5).
+
+Energies are in kT, lengths in µm, forces in kT/µm.
+
+* Pair (radii a_i, a_j): ``V(r) = 4 eps [(s/r)^12 - (s/r)^6] + eps`` for ``r < r_c``, with
+  ``s = (a_i + a_j) 2^(-1/6)`` and cutoff ``r_c = 2^(1/6) s = a_i + a_j``; zero beyond.
+* Wall (radius a): the same form at the signed distance ``d`` to the wall surface, with
+  ``s_w = a 2^(-1/6)`` and cutoff ``a``, pushing along the wall normal.
+
+The force magnitude is ``F(r) = -V'(r) = (24 eps / r) [2 (s/r)^12 - (s/r)^6]``. Below
+``r_x = extrapolation * s`` the force is held at ``F(r_x)`` (HOOMD's "extrapolated" wall mode), so
+deep overlaps and particles found on or behind the wall surface get a large but finite push.
+"""
+
+
+import numpy as np
+import taichi as ti
+
+SIGMA_OVER_CUTOFF_SQ = 2.0 ** (-1.0 / 3.0)
+"""(sigma / cutoff)^2 for WCA: the cutoff is 2^(1/6) sigma."""
+SIGMA_OVER_CUTOFF = 2.0 ** (-1.0 / 6.0)
+"""sigma / cutoff for WCA."""
+
+
+@ti.func
+def _wca_force_over_r(r2, sigma2, epsilon):
+    """F(r) / r for the WCA potential at squared distance r2 (no cutoff test)."""
+    s6 = sigma2 / r2
+    s6 = s6 * s6 * s6
+    return 24.0 * epsilon * (2.0 * s6 * s6 - s6) / r2
+
+
+@ti.func
+def pair_force(dx, dy, cutoff, epsilon, extrapolation):
+    """WCA force on particle i from particle j, where (dx, dy) = r_j - r_i (minimum image).
+
+    ``cutoff`` is a_i + a_j. Returns (fx, fy) in kT/µm; zero at or beyond the cutoff.
+    """
+    fx = 0.0
+    fy = 0.0
+    r2 = dx * dx + dy * dy
+    cutoff2 = cutoff * cutoff
+    if r2 < cutoff2 and r2 > 0.0:
+        sigma2 = cutoff2 * SIGMA_OVER_CUTOFF_SQ
+        limit2 = sigma2 * extrapolation * extrapolation
+        scale = 0.0
+        if r2 >= limit2:
+            scale = _wca_force_over_r(r2, sigma2, epsilon)
+        else:
+            scale = _wca_force_over_r(limit2, sigma2, epsilon) * ti.sqrt(limit2 / r2)
+        fx = -scale * dx
+        fy = -scale * dy
+    return fx, fy
+
+
+@ti.func
+def wall_force_magnitude(distance, radius, epsilon, extrapolation):
+    """WCA wall force (kT/µm, along the normal into the fluid) at signed distance ``distance``."""
+    sigma2 = radius * radius * SIGMA_OVER_CUTOFF_SQ
+    limit = radius * (SIGMA_OVER_CUTOFF * extrapolation)
+    d = ti.max(distance, limit)
+    # branch-free (the comparison is data-dependent): compute, then select
+    return ti.select(distance < radius, _wca_force_over_r(d * d, sigma2, epsilon) * d, 0.0)
+
+
+@ti.kernel
+def evaluate_pair_force(
+    dx: ti.types.ndarray(dtype=ti.f32, ndim=1), dy: ti.types.ndarray(dtype=ti.f32, ndim=1),
+    cutoff: ti.f32, epsilon: ti.f32, extrapolation: ti.f32,
+    out: ti.types.ndarray(dtype=ti.f32, ndim=2),
+):
+    """Thin kernel: ``out[p] = pair_force(dx[p], dy[p], ...)`` (for tests and callers)."""
+    for p in dx:
+        fx, fy = pair_force(dx[p], dy[p], cutoff, epsilon, extrapolation)
+        out[p, 0] = fx
+        out[p, 1] = fy
+
+
+@ti.kernel
+def evaluate_wall_force(
+    distance: ti.types.ndarray(dtype=ti.f32, ndim=1), radius: ti.f32, epsilon: ti.f32,
+    extrapolation: ti.f32, out: ti.types.ndarray(dtype=ti.f32, ndim=1),
+):
+    """Thin kernel: ``out[p] = wall_force_magnitude(distance[p], ...)``."""
+    for p in distance:
+        out[p] = wall_force_magnitude(distance[p], radius, epsilon, extrapolation)
+
+
+# ----------------------------------------------------------------------------------------------
+# NumPy twins
+# ----------------------------------------------------------------------------------------------
+
+
+def wca_potential_numpy(r, cutoff: float, epsilon: float = 1.0) -> np.ndarray:
+    """WCA energy (kT) at distance ``r`` for cutoff ``a_i + a_j`` (or ``a`` for a wall)."""
+    r = np.asarray(r, dtype=np.float64)
+    sigma = cutoff * 2.0 ** (-1.0 / 6.0)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        s6 = (sigma / r) ** 6
+        energy = 4.0 * epsilon * (s6 * s6 - s6) + epsilon
+    return np.where(r < cutoff, energy, 0.0)
+
+
+def wca_force_magnitude_numpy(r, cutoff: float, epsilon: float = 1.0,
+                              extrapolation: float = 0.0) -> np.ndarray:
+    """Repulsive WCA force magnitude -V'(r) (kT/µm), held constant below ``extrapolation*sigma``."""
+    r = np.asarray(r, dtype=np.float64)
+    sigma = cutoff * 2.0 ** (-1.0 / 6.0)
+    r_eff = np.maximum(r, extrapolation * sigma)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        s6 = (sigma / r_eff) ** 6
+        force = 24.0 * epsilon * (2.0 * s6 * s6 - s6) / r_eff
+    return np.where(r < cutoff, force, 0.0)
+
+
+def pair_force_numpy(dx, dy, cutoff, epsilon: float = 1.0, extrapolation: float = 0.8):
+    """NumPy twin of :func:`pair_force`: force on i for (dx, dy) = r_j - r_i."""
+    dx = np.asarray(dx, dtype=np.float64)
+    dy = np.asarray(dy, dtype=np.float64)
+    r = np.hypot(dx, dy)
+    magnitude = wca_force_magnitude_numpy(r, cutoff, epsilon, extrapolation)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(r > 0, magnitude / np.where(r > 0, r, 1.0), 0.0)
+    return -scale * dx, -scale * dy

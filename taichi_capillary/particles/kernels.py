@@ -1,0 +1,450 @@
+"""Taichi kernels of the particle engine: thin env-parallel loops over the per-particle physics.
+
+Layout (chosen by measurement, see ``benchmarks/particles.py``): the outermost loop runs over
+environments in parallel and each environment's thread integrates all of its particles for all
+``n_steps`` in order. One launch per ``advance``; no atomics; the work of an environment never
+depends on the thread that runs it, so results are bit-identical for any thread count.
+
+Per step and environment: (A) WCA pair forces gathered from a Verlet list (all j != i within
+cutoff + skin, ascending j, so the summation order depends only on which pairs are in range, not
+on when the list was built); (B) per particle: wall WCA
+from the cached signed distance, swim force / turning from the action, displacement cap, flow
+advection, Philox noise, periodic wrap with an image counter for the unwrapped y, then one fused
+lookup (signed distance + flow) at the new position, with the wall push-back when needed.
+
+All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
+Particle parameters ``[E, N, 4]``: (radius µm, D_t dt in µm^2/kT (displacement per kT/µm of force),
+sqrt(2 D_t dt) µm, sqrt(2 D_r dt) rad). Environment parameters ``[E, 4]``: (swim step v dt µm,
+turn step omega dt rad, flow step flow_scale v dt µm, unused). Counters ``[E, 4]`` int64:
+(displacement caps, wall push-backs, neighbour-list builds, neighbour-list overflows).
+"""
+
+
+import taichi as ti
+
+from taichi_capillary.particles.forces import pair_force, wall_force_magnitude
+from taichi_capillary.particles.rng import (
+    STREAM_PLACEMENT,
+    normal_pair,
+    philox4x32,
+    split_u64,
+    uniform_open,
+)
+from taichi_capillary.particles.walls import sample_packed, sample_scalar, sample_wall_and_flow
+
+COUNTER_CAPS = 0
+COUNTER_PUSHBACKS = 1
+COUNTER_LIST_BUILDS = 2
+COUNTER_LIST_OVERFLOWS = 3
+N_COUNTERS = 4
+
+_TWO_PI = 6.283185307179586
+
+F32_3 = ti.types.ndarray(dtype=ti.f32, ndim=3)
+F32_2 = ti.types.ndarray(dtype=ti.f32, ndim=2)
+F32_1 = ti.types.ndarray(dtype=ti.f32, ndim=1)
+I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
+I32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
+I32_1 = ti.types.ndarray(dtype=ti.i32, ndim=1)
+I64_2 = ti.types.ndarray(dtype=ti.i64, ndim=2)
+I64_1 = ti.types.ndarray(dtype=ti.i64, ndim=1)
+F64_2 = ti.types.ndarray(dtype=ti.f64, ndim=2)
+
+
+@ti.func
+def minimum_image(delta, period, periodic):
+    """Shortest periodic separation along one axis (``periodic`` nonzero) or ``delta``."""
+    result = delta
+    if periodic != 0:
+        half = 0.5 * period
+        if result > half:
+            result -= period
+        elif result < -half:
+            result += period
+    return result
+
+
+@ti.func
+def wrap(value, period):
+    """Wrap into [0, period); returns (wrapped value, image shift in periods: -1, 0, +1)."""
+    wrapped = value
+    shift = 0
+    if wrapped >= period:
+        wrapped -= period
+        shift = 1
+    elif wrapped < 0.0:
+        wrapped += period
+        shift = -1
+        if wrapped >= period:  # a tiny negative value rounds up to the period itself
+            wrapped = 0.0
+    return wrapped, shift
+
+
+@ti.func
+def build_neighbour_list(e, position: F32_3, params: F32_3, neighbours: I32_3,
+                         neighbour_count: I32_2, reference: F32_3, skin, width, height,
+                         periodic_x):
+    """Verlet list of environment ``e``: for each i, every j != i within a_i + a_j + skin, in
+    ascending j.
+
+    Returns the number of particles whose list overflowed (their count exceeds the capacity;
+    the pair loop then scans all j for them).
+    """
+    n = position.shape[1]
+    capacity = neighbours.shape[2]
+    overflows = 0
+    for i in range(n):
+        xi = position[e, i, 0]
+        yi = position[e, i, 1]
+        ai = params[e, i, 0] + skin
+        count = 0
+        for j in range(n):
+            dx = minimum_image(position[e, j, 0] - xi, width, periodic_x)
+            dy = minimum_image(position[e, j, 1] - yi, height, 1)
+            reach = ai + params[e, j, 0]
+            if j != i and dx * dx + dy * dy < reach * reach:
+                if count < capacity:
+                    neighbours[e, i, count] = j
+                count += 1
+        neighbour_count[e, i] = count
+        if count > capacity:
+            overflows += 1
+        reference[e, i, 0] = xi
+        reference[e, i, 1] = yi
+    return overflows
+
+
+@ti.func
+def max_displacement_sq(e, position: F32_3, reference: F32_3, width, height, periodic_x):
+    """Largest squared displacement of a particle of env ``e`` since the last list build."""
+    largest = 0.0
+    for i in range(position.shape[1]):
+        dx = minimum_image(position[e, i, 0] - reference[e, i, 0], width, periodic_x)
+        dy = minimum_image(position[e, i, 1] - reference[e, i, 1], height, 1)
+        largest = ti.max(largest, dx * dx + dy * dy)
+    return largest
+
+
+@ti.func
+def accumulate_pair_forces(e, position: F32_3, params: F32_3, neighbours: I32_3,
+                           neighbour_count: I32_2, force: F32_3, width, height, periodic_x,
+                           epsilon, extrapolation):
+    """WCA pair forces of env ``e`` into ``force[e]``, gathered per particle in ascending j.
+
+    Pure gather (no scatter): the sum for i visits its in-range partners in ascending index
+    order whatever the list holds beyond them, so the result does not depend on when the list
+    was built. Each particle's force is stored once (the kernels avoid interleaving stores with
+    loads, which would make every later array access reload its address).
+    """
+    n = position.shape[1]
+    capacity = neighbours.shape[2]
+    for i in range(n):
+        xi = position[e, i, 0]
+        yi = position[e, i, 1]
+        ai = params[e, i, 0]
+        fxi = 0.0
+        fyi = 0.0
+        count = neighbour_count[e, i]
+        scan_all = count > capacity
+        stop = ti.select(scan_all, n, count)
+        for k in range(stop):
+            j = k
+            if not scan_all:
+                j = neighbours[e, i, k]
+            dx = minimum_image(position[e, j, 0] - xi, width, periodic_x)
+            dy = minimum_image(position[e, j, 1] - yi, height, 1)
+            cutoff = ai + params[e, j, 0]
+            if j != i and dx * dx + dy * dy < cutoff * cutoff:
+                fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
+                fxi += fx
+                fyi += fy
+        force[e, i, 0] = fxi
+        force[e, i, 1] = fyi
+
+
+@ti.func
+def wall_and_flow_at(x, y, radius, grid: F32_3, normal: F32_3, inv_dx, periodic_x, has_walls,
+                     epsilon, extrapolation):
+    """Signed distance d, normal (n_x, n_y), wall force (f_x, f_y) and flow (u_x, u_y) at (x, y)
+    for a particle of the given radius: ``(d, n_x, n_y, f_x, f_y, u_x, u_y)``."""
+    d, nx, ny, ux, uy = sample_wall_and_flow(grid, normal, x, y, inv_dx, periodic_x)
+    push = 0.0
+    if has_walls != 0:
+        push = wall_force_magnitude(d, radius, epsilon, extrapolation)
+    return d, nx, ny, push * nx, push * ny, ux, uy
+
+
+@ti.func
+def refresh_lookup(e, i, grid: F32_3, normal: F32_3, position: F32_3, params: F32_3,
+                   lookup: F32_3, inv_dx, periodic_x, has_walls, epsilon, extrapolation):
+    """``lookup[e, i]`` = (wall force x, y; flow u_x, u_y) at the particle's current position."""
+    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+        position[e, i, 0], position[e, i, 1], params[e, i, 0], grid, normal, inv_dx,
+        periodic_x, has_walls, epsilon, extrapolation)
+    lookup[e, i, 0] = fx
+    lookup[e, i, 1] = fy
+    lookup[e, i, 2] = ux
+    lookup[e, i, 3] = uy
+
+
+@ti.func
+def passive_noise(rank, step_lo, step_hi, e, key0, key1, spare_a, spare_b):
+    """Two normals for the passive particle of the given rank (index minus n_robots).
+
+    Passive particles without rotational noise need two normals, so one Philox call (four
+    words) serves the pair of ranks 2k, 2k+1: counter (step, 2^31 | k, env), words 0-1 for the
+    even rank, 2-3 for the odd one, which are carried in (spare_a, spare_b) from the even
+    rank's iteration (the particle loop runs in order). Returns (g_x, g_y, spare_a, spare_b).
+    """
+    gx = 0.0
+    gy = 0.0
+    a = spare_a
+    b = spare_b
+    if rank % 2 == 0:
+        pair_index = ti.u32(0x80000000) | ti.cast(rank >> 1, ti.u32)
+        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, pair_index, e, key0, key1)
+        gx, gy = normal_pair(w0, w1)
+        a = w2
+        b = w3
+    else:
+        gx, gy = normal_pair(spare_a, spare_b)
+    return gx, gy, a, b
+
+
+@ti.func
+def euler_maruyama_step(
+    x, y, theta, radius, mobility_dt, noise_t, noise_r, force_x, force_y, flow_x, flow_y,
+    is_robot, action, swim_step, turn_step, flow_step, rotate, cap_fraction, gx, gy, g_theta,
+):
+    """Per-particle physics of one step (no memory access).
+
+    dr = mobility dt (F_pairs + F_wall) + [swim e(theta) dt] capped at cap_fraction * radius,
+    + flow_step u(r) + sqrt(2 D_t dt) (gx, gy); dtheta = turn + sqrt(2 D_r dt) g_theta
+    (only when ``rotate``). Returns (x, y, theta, capped) with x, y not yet wrapped.
+    """
+    step_x = mobility_dt * force_x
+    step_y = mobility_dt * force_y
+    turn = 0.0
+    if is_robot:
+        if action == 0:
+            step_x += swim_step * ti.cos(theta)
+            step_y += swim_step * ti.sin(theta)
+        elif action == 1:
+            turn = turn_step
+        elif action == 2:
+            turn = -turn_step
+    cap = cap_fraction * radius
+    size2 = step_x * step_x + step_y * step_y
+    capped = 0
+    if size2 > cap * cap:
+        shrink = cap / ti.sqrt(size2)
+        step_x *= shrink
+        step_y *= shrink
+        capped = 1
+    new_x = x + step_x + flow_step * flow_x + noise_t * gx
+    new_y = y + step_y + flow_step * flow_y + noise_t * gy
+    new_theta = theta
+    if rotate:
+        new_theta = theta + turn + noise_r * g_theta
+    return new_x, new_y, new_theta, capped
+
+
+@ti.kernel
+def advance_kernel(
+    position: F32_3, orientation: F32_2, image: I32_2, y_unwrapped: F64_2,
+    params: F32_3, env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1,
+    counters: I64_2, grid: F32_3, normal: F32_3, neighbours: I32_3, neighbour_count: I32_2,
+    reference: F32_3, force: F32_3, lookup: F32_3,
+    n_steps: ti.i32, n_robots: ti.i32, width: ti.f32, height: ti.f32, inv_dx: ti.f32,
+    periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
+    extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
+    rotate_passive: ti.i32,
+):
+    """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch)."""
+    ti.loop_config(block_dim=1, block_dim_adaptive=False)  # an env is a big work item
+    for e in range(position.shape[0]):
+        n = position.shape[1]
+        key0, key1 = split_u64(seed[e])
+        first_step = step[e]
+        swim_step = env_params[e, 0]
+        turn_step = env_params[e, 1]
+        flow_step = env_params[e, 2]
+        for i in range(n):
+            if has_grid != 0:
+                refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx, periodic_x,
+                               has_walls, epsilon, extrapolation)
+            else:
+                for c in ti.static(range(4)):
+                    lookup[e, i, c] = 0.0
+        if (neighbour_count[e, 0] < 0 or 4.0 * max_displacement_sq(
+                e, position, reference, width, height, periodic_x) > skin * skin):
+            counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
+                                                   neighbour_count, reference, skin, width,
+                                                   height, periodic_x)
+            counters[e, 2] += 1
+        caps = 0
+        pushbacks = 0
+        for s in range(n_steps):
+            step_lo, step_hi = split_u64(first_step + s)
+            accumulate_pair_forces(e, position, params, neighbours, neighbour_count, force,
+                                   width, height, periodic_x, epsilon, extrapolation)
+            largest = 0.0
+            spare_a = ti.u32(0)
+            spare_b = ti.u32(0)
+            for i in range(n):
+                # loads first, then the physics, then the stores (see accumulate_pair_forces)
+                x = position[e, i, 0]
+                y = position[e, i, 1]
+                theta = orientation[e, i]
+                radius = params[e, i, 0]
+                mobility_dt = params[e, i, 1]
+                noise_t = params[e, i, 2]
+                noise_r = params[e, i, 3]
+                force_x = force[e, i, 0] + lookup[e, i, 0]
+                force_y = force[e, i, 1] + lookup[e, i, 1]
+                flow_x = lookup[e, i, 2]
+                flow_y = lookup[e, i, 3]
+                reference_x = reference[e, i, 0]
+                reference_y = reference[e, i, 1]
+                shift = image[e, i]
+                is_robot = i < n_robots
+                action = 3
+                if is_robot:
+                    action = actions[e, i]
+                rotate = is_robot or rotate_passive != 0
+                gx = 0.0
+                gy = 0.0
+                g_theta = 0.0
+                if rotate:
+                    w0, w1, w2, w3 = philox4x32(step_lo, step_hi, i, e, key0, key1)
+                    gx, gy = normal_pair(w0, w1)
+                    g_theta, g_unused = normal_pair(w2, w3)
+                else:
+                    gx, gy, spare_a, spare_b = passive_noise(i - n_robots, step_lo, step_hi, e,
+                                                             key0, key1, spare_a, spare_b)
+                x, y, theta, capped = euler_maruyama_step(
+                    x, y, theta, radius, mobility_dt, noise_t, noise_r, force_x, force_y,
+                    flow_x, flow_y, is_robot, action, swim_step, turn_step, flow_step,
+                    rotate, cap_fraction, gx, gy, g_theta)
+                caps += capped
+                y, crossed = wrap(y, height)
+                shift += crossed
+                if periodic_x != 0:
+                    x, crossed_x = wrap(x, width)
+                if has_grid != 0:
+                    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                        x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                        extrapolation)
+                    if has_walls != 0 and d < pushback_fraction * radius:
+                        # fallback: move the centre back out along the normal, and count it
+                        out = pushback_fraction * radius - d
+                        x += out * nx
+                        y += out * ny
+                        y, crossed = wrap(y, height)
+                        shift += crossed
+                        d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                            x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                            extrapolation)
+                        pushbacks += 1
+                    lookup[e, i, 0] = fx
+                    lookup[e, i, 1] = fy
+                    lookup[e, i, 2] = ux
+                    lookup[e, i, 3] = uy
+                position[e, i, 0] = x
+                position[e, i, 1] = y
+                orientation[e, i] = theta
+                image[e, i] = shift
+                dx = minimum_image(x - reference_x, width, periodic_x)
+                dy = minimum_image(y - reference_y, height, 1)
+                largest = ti.max(largest, dx * dx + dy * dy)
+            if 4.0 * largest > skin * skin:
+                counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
+                                                       neighbour_count, reference, skin, width,
+                                                       height, periodic_x)
+                counters[e, 2] += 1
+        counters[e, 0] += caps
+        counters[e, 1] += pushbacks
+        step[e] = first_step + n_steps
+        for i in range(n):
+            y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * ti.cast(height, ti.f64) + \
+                ti.cast(position[e, i, 1], ti.f64)
+
+
+@ti.kernel
+def place_kernel(
+    position: F32_3, orientation: F32_2, image: I32_2, y_unwrapped: F64_2, params: F32_3,
+    env_mask: I32_1, seed: I64_1, reset_count: I64_1, failures: I32_1, grid: F32_3,
+    neighbour_count: I32_2, n_robots: ti.i32, width: ti.f32, height: ti.f32, inv_dx: ti.f32,
+    periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f32, robot_y_max: ti.f32,
+    max_attempts: ti.i32,
+):
+    """Overlap-free random placement (rejection sampling) of the selected environments.
+
+    A candidate is accepted when its centre is at least its radius from the wall and at least
+    a_i + a_j from every particle placed before it. Robots (particles < n_robots) are drawn in
+    y in [robot_y_min, robot_y_max]; RBCs anywhere. Orientations are uniform in [0, 2 pi).
+    The draws are Philox words keyed by (seed, placement stream) with counter
+    (attempt, reset count, particle, env). ``failures[e]`` counts particles that found no spot.
+    """
+    ti.loop_config(block_dim=1, block_dim_adaptive=False)
+    for e in range(position.shape[0]):
+        if env_mask[e] != 0:
+            n = position.shape[1]
+            key0, key1 = split_u64(seed[e])
+            key1 = key1 ^ ti.u32(STREAM_PLACEMENT)
+            episode, _ = split_u64(reset_count[e])
+            missing = 0
+            for i in range(n):
+                radius = params[e, i, 0]
+                y_low = 0.0
+                y_span = height
+                if i < n_robots:
+                    y_low = robot_y_min
+                    y_span = robot_y_max - robot_y_min
+                placed = 0
+                attempt = 0
+                while placed == 0 and attempt < max_attempts:
+                    w0, w1, w2, w3 = philox4x32(attempt, episode, i, e, key0, key1)
+                    x = width * uniform_open(w0)
+                    y = y_low + y_span * uniform_open(w1)
+                    if y >= height:
+                        y -= height
+                    ok = 1
+                    if has_walls != 0:
+                        d, ux, uy = sample_packed(grid, x, y, inv_dx, periodic_x)
+                        if d < radius:
+                            ok = 0
+                    if ok != 0:
+                        for j in range(i):
+                            dx = minimum_image(position[e, j, 0] - x, width, periodic_x)
+                            dy = minimum_image(position[e, j, 1] - y, height, 1)
+                            reach = radius + params[e, j, 0]
+                            if dx * dx + dy * dy < reach * reach:
+                                ok = 0
+                                break
+                    if ok != 0:
+                        position[e, i, 0] = x
+                        position[e, i, 1] = y
+                        orientation[e, i] = _TWO_PI * uniform_open(w2)
+                        placed = 1
+                    attempt += 1
+                if placed == 0:
+                    missing += 1
+                    position[e, i, 0] = -1.0e6  # parked far outside: reported as a failure
+                    position[e, i, 1] = 0.0
+                image[e, i] = 0
+                y_unwrapped[e, i] = ti.cast(position[e, i, 1], ti.f64)
+            failures[e] = missing
+            reset_count[e] += 1
+            neighbour_count[e, 0] = -1  # the Verlet list must be rebuilt
+
+
+@ti.kernel
+def sample_robots_kernel(
+    position: F32_3, field: F32_2, inv_dx: ti.f32, periodic_x: ti.i32, n_robots: ti.i32,
+    out: F32_2,
+):
+    """``out[e, r]`` = the scalar grid ``field`` (bilinear) at the position of robot r of env e."""
+    for e, r in ti.ndrange(position.shape[0], n_robots):
+        out[e, r] = sample_scalar(field, position[e, r, 0], position[e, r, 1], inv_dx,
+                                  periodic_x)
