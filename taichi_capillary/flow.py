@@ -187,8 +187,8 @@ def solve_flow(geometry: Any, config: FlowConfig | None = None, progress: bool =
         bar = tqdm(total=config.max_steps, desc="lbm", unit="step", leave=False)
 
         def callback(steps: int, max_steps: int, residual: float) -> None:
+            bar.set_postfix(residual=f"{residual:.2e}", refresh=False)
             bar.update(steps - bar.n)
-            bar.set_postfix(residual=f"{residual:.2e}")
     try:
         result = lbm.solve_steady(geometry.mask, solver_config, progress=callback)
     finally:
