@@ -164,10 +164,10 @@ class ParticleEngine:
         e, n = self.n_envs, self.n_particles
         capacity = int(self.config.neighbour_capacity)
         options = {"device": self.device}
-        self.position_um = torch.zeros((e, n, 2), dtype=torch.float32, **options)
-        """Positions [E, N, 2] in µm, wrapped into the domain (robots first)."""
-        self.orientation_rad = torch.zeros((e, n), dtype=torch.float32, **options)
-        """Orientations [E, N] in rad (unwrapped: they accumulate turns)."""
+        self.position_um = torch.zeros((e, n, 2), dtype=torch.float64, **options)
+        """Positions [E, N, 2] in µm (float64), wrapped into the domain (robots first)."""
+        self.orientation_rad = torch.zeros((e, n), dtype=torch.float64, **options)
+        """Orientations [E, N] in rad (float64, not wrapped: they accumulate turns)."""
         self.y_unwrapped_um = torch.zeros((e, n), dtype=torch.float64, **options)
         """y [E, N] in µm without the periodic wrap (image count x height + y)."""
         self.image = torch.zeros((e, n), dtype=torch.int32, **options)
@@ -182,10 +182,11 @@ class ParticleEngine:
         self._seed = torch.zeros(e, dtype=torch.int64, **options)
         self._neighbours = torch.zeros((e, n, capacity), dtype=torch.int32, **options)
         self._neighbour_count = torch.full((e, n), -1, dtype=torch.int32, **options)
-        self._reference = torch.zeros((e, n, 2), dtype=torch.float32, **options)
+        self._reference = torch.zeros((e, n, 2), dtype=torch.float64, **options)
         self._force = torch.zeros((e, n, 2), dtype=torch.float32, **options)
         self._lookup = torch.zeros((e, n, 4), dtype=torch.float32, **options)
         self._failures = torch.zeros(e, dtype=torch.int32, **options)
+        self._cache_valid = torch.zeros(e, dtype=torch.int32, **options)
         self._idle = torch.full((e, max(self.n_robots, 1)), ACTION_IDLE, dtype=torch.int32,
                                 **options)
         self.is_robot = torch.zeros(n, dtype=torch.bool)
@@ -252,6 +253,7 @@ class ParticleEngine:
         self._params.copy_(params.to(torch.float32))
         self._env_params.copy_(env.to(torch.float32))
         self._neighbour_count.fill_(-1)  # radii may have changed: rebuild the Verlet lists
+        self._cache_valid.zero_()  # and the wall forces
         self.radius_um = radius.to(torch.float32).to(self.device)
         """Particle radii [E, N] in µm."""
         self.translational_diffusion_um2_per_s = diffusion_t
@@ -282,7 +284,7 @@ class ParticleEngine:
         kernels.place_kernel(
             self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
             self._params, mask, self._seed, self.reset_count, self._failures, self._grid,
-            self._neighbour_count, self.n_robots, self.width_um, self.height_um,
+            self._neighbour_count, self._cache_valid, self.n_robots, self.width_um, self.height_um,
             1.0 / self.dx_um, self.periodic_x, self.has_walls,
             cfg.robot_start_y_min_fraction * self.height_um,
             cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts)
@@ -292,6 +294,12 @@ class ParticleEngine:
                 f"could not place {failed} particle(s) without overlap after "
                 f"{cfg.placement_attempts} attempts each; lower rbc_count / rbc_area_fraction "
                 "or the number of robots, or widen the robot start region")
+
+    def positions_changed(self) -> None:
+        """Call after writing ``position_um`` / ``orientation_rad`` yourself: the cached wall
+        forces, flow and neighbour lists are rebuilt at the next ``advance``."""
+        self._cache_valid.zero_()
+        self._neighbour_count.fill_(-1)
 
     def _actions(self, actions: Any | None) -> torch.Tensor:
         if actions is None or self.n_robots == 0:
@@ -322,7 +330,8 @@ class ParticleEngine:
             self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
             self._params, self._env_params, self._actions(actions), self._seed, self.step,
             self._counters, self._grid, self._normal, self._neighbours, self._neighbour_count,
-            self._reference, self._force, self._lookup, int(n_steps), self.n_robots,
+            self._reference, self._force, self._lookup, self._cache_valid, int(n_steps),
+            self.n_robots,
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
             cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
@@ -357,7 +366,7 @@ class ParticleEngine:
 
     def position_unwrapped_um(self) -> torch.Tensor:
         """Positions [E, N, 2] (float64) with y unwrapped."""
-        out = self.position_um.to(torch.float64)
+        out = self.position_um.clone()
         out[..., 1] = self.y_unwrapped_um
         return out
 

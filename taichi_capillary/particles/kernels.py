@@ -13,6 +13,8 @@ advection, Philox noise, periodic wrap with an image counter for the unwrapped y
 lookup (signed distance + flow) at the new position, with the wall push-back when needed.
 
 All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
+Positions and orientations are float64 (a float32 coordinate near 100 µm rounds every 0.6 nm
+flow increment by up to 0.6 %, a systematic drift error); forces, noise and grids are float32.
 Particle parameters ``[E, N, 4]``: (radius µm, D_t dt in µm^2/kT (displacement per kT/µm of force),
 sqrt(2 D_t dt) µm, sqrt(2 D_r dt) rad). Environment parameters ``[E, 4]``: (swim step v dt µm,
 turn step omega dt rad, flow step flow_scale v dt µm, unused). Counters ``[E, 4]`` int64:
@@ -49,6 +51,7 @@ I32_1 = ti.types.ndarray(dtype=ti.i32, ndim=1)
 I64_2 = ti.types.ndarray(dtype=ti.i64, ndim=2)
 I64_1 = ti.types.ndarray(dtype=ti.i64, ndim=1)
 F64_2 = ti.types.ndarray(dtype=ti.f64, ndim=2)
+F64_3 = ti.types.ndarray(dtype=ti.f64, ndim=3)
 
 
 @ti.func
@@ -81,8 +84,8 @@ def wrap(value, period):
 
 
 @ti.func
-def build_neighbour_list(e, position: F32_3, params: F32_3, neighbours: I32_3,
-                         neighbour_count: I32_2, reference: F32_3, skin, width, height,
+def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
+                         neighbour_count: I32_2, reference: F64_3, skin, width, height,
                          periodic_x):
     """Verlet list of environment ``e``: for each i, every j != i within a_i + a_j + skin, in
     ascending j.
@@ -115,7 +118,7 @@ def build_neighbour_list(e, position: F32_3, params: F32_3, neighbours: I32_3,
 
 
 @ti.func
-def max_displacement_sq(e, position: F32_3, reference: F32_3, width, height, periodic_x):
+def max_displacement_sq(e, position: F64_3, reference: F64_3, width, height, periodic_x):
     """Largest squared displacement of a particle of env ``e`` since the last list build."""
     largest = 0.0
     for i in range(position.shape[1]):
@@ -126,7 +129,7 @@ def max_displacement_sq(e, position: F32_3, reference: F32_3, width, height, per
 
 
 @ti.func
-def accumulate_pair_forces(e, position: F32_3, params: F32_3, neighbours: I32_3,
+def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
                            neighbour_count: I32_2, force: F32_3, width, height, periodic_x,
                            epsilon, extrapolation):
     """WCA pair forces of env ``e`` into ``force[e]``, gathered per particle in ascending j.
@@ -151,8 +154,8 @@ def accumulate_pair_forces(e, position: F32_3, params: F32_3, neighbours: I32_3,
             j = k
             if not scan_all:
                 j = neighbours[e, i, k]
-            dx = minimum_image(position[e, j, 0] - xi, width, periodic_x)
-            dy = minimum_image(position[e, j, 1] - yi, height, 1)
+            dx = ti.cast(minimum_image(position[e, j, 0] - xi, width, periodic_x), ti.f32)
+            dy = ti.cast(minimum_image(position[e, j, 1] - yi, height, 1), ti.f32)
             cutoff = ai + params[e, j, 0]
             if j != i and dx * dx + dy * dy < cutoff * cutoff:
                 fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
@@ -167,7 +170,8 @@ def wall_and_flow_at(x, y, radius, grid: F32_3, normal: F32_3, inv_dx, periodic_
                      epsilon, extrapolation):
     """Signed distance d, normal (n_x, n_y), wall force (f_x, f_y) and flow (u_x, u_y) at (x, y)
     for a particle of the given radius: ``(d, n_x, n_y, f_x, f_y, u_x, u_y)``."""
-    d, nx, ny, ux, uy = sample_wall_and_flow(grid, normal, x, y, inv_dx, periodic_x)
+    d, nx, ny, ux, uy = sample_wall_and_flow(grid, normal, ti.cast(x, ti.f32),
+                                             ti.cast(y, ti.f32), inv_dx, periodic_x)
     push = 0.0
     if has_walls != 0:
         push = wall_force_magnitude(d, radius, epsilon, extrapolation)
@@ -175,7 +179,7 @@ def wall_and_flow_at(x, y, radius, grid: F32_3, normal: F32_3, inv_dx, periodic_
 
 
 @ti.func
-def refresh_lookup(e, i, grid: F32_3, normal: F32_3, position: F32_3, params: F32_3,
+def refresh_lookup(e, i, grid: F32_3, normal: F32_3, position: F64_3, params: F32_3,
                    lookup: F32_3, inv_dx, periodic_x, has_walls, epsilon, extrapolation):
     """``lookup[e, i]`` = (wall force x, y; flow u_x, u_y) at the particle's current position."""
     d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
@@ -251,11 +255,11 @@ def euler_maruyama_step(
 
 @ti.kernel
 def advance_kernel(
-    position: F32_3, orientation: F32_2, image: I32_2, y_unwrapped: F64_2,
+    position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2,
     params: F32_3, env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1,
     counters: I64_2, grid: F32_3, normal: F32_3, neighbours: I32_3, neighbour_count: I32_2,
-    reference: F32_3, force: F32_3, lookup: F32_3,
-    n_steps: ti.i32, n_robots: ti.i32, width: ti.f32, height: ti.f32, inv_dx: ti.f32,
+    reference: F64_3, force: F32_3, lookup: F32_3, cache_valid: I32_1,
+    n_steps: ti.i32, n_robots: ti.i32, width: ti.f64, height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
     extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
     rotate_passive: ti.i32,
@@ -269,13 +273,18 @@ def advance_kernel(
         swim_step = env_params[e, 0]
         turn_step = env_params[e, 1]
         flow_step = env_params[e, 2]
-        for i in range(n):
-            if has_grid != 0:
-                refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx, periodic_x,
-                               has_walls, epsilon, extrapolation)
-            else:
-                for c in ti.static(range(4)):
-                    lookup[e, i, c] = 0.0
+        if cache_valid[e] == 0:
+            # after a reset or an external change of positions; otherwise the lookups carried
+            # over from the last step are reused (recomputing them here could differ in the last
+            # bit under fast math, and results must not depend on how steps are split)
+            for i in range(n):
+                if has_grid != 0:
+                    refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx,
+                                   periodic_x, has_walls, epsilon, extrapolation)
+                else:
+                    for c in ti.static(range(4)):
+                        lookup[e, i, c] = 0.0
+            cache_valid[e] = 1
         if (neighbour_count[e, 0] < 0 or 4.0 * max_displacement_sq(
                 e, position, reference, width, height, periodic_x) > skin * skin):
             counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
@@ -366,16 +375,16 @@ def advance_kernel(
         counters[e, 1] += pushbacks
         step[e] = first_step + n_steps
         for i in range(n):
-            y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * ti.cast(height, ti.f64) + \
-                ti.cast(position[e, i, 1], ti.f64)
+            y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * height + position[e, i, 1]
 
 
 @ti.kernel
 def place_kernel(
-    position: F32_3, orientation: F32_2, image: I32_2, y_unwrapped: F64_2, params: F32_3,
+    position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2, params: F32_3,
     env_mask: I32_1, seed: I64_1, reset_count: I64_1, failures: I32_1, grid: F32_3,
-    neighbour_count: I32_2, n_robots: ti.i32, width: ti.f32, height: ti.f32, inv_dx: ti.f32,
-    periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f32, robot_y_max: ti.f32,
+    neighbour_count: I32_2, cache_valid: I32_1, n_robots: ti.i32, width: ti.f64,
+    height: ti.f64, inv_dx: ti.f32,
+    periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f64, robot_y_max: ti.f64,
     max_attempts: ti.i32,
 ):
     """Overlap-free random placement (rejection sampling) of the selected environments.
@@ -396,7 +405,7 @@ def place_kernel(
             missing = 0
             for i in range(n):
                 radius = params[e, i, 0]
-                y_low = 0.0
+                y_low = ti.cast(0.0, ti.f64)
                 y_span = height
                 if i < n_robots:
                     y_low = robot_y_min
@@ -405,13 +414,14 @@ def place_kernel(
                 attempt = 0
                 while placed == 0 and attempt < max_attempts:
                     w0, w1, w2, w3 = philox4x32(attempt, episode, i, e, key0, key1)
-                    x = width * uniform_open(w0)
-                    y = y_low + y_span * uniform_open(w1)
+                    x = width * ti.cast(uniform_open(w0), ti.f64)
+                    y = y_low + y_span * ti.cast(uniform_open(w1), ti.f64)
                     if y >= height:
                         y -= height
                     ok = 1
                     if has_walls != 0:
-                        d, ux, uy = sample_packed(grid, x, y, inv_dx, periodic_x)
+                        d, ux, uy = sample_packed(grid, ti.cast(x, ti.f32), ti.cast(y, ti.f32),
+                                                  inv_dx, periodic_x)
                         if d < radius:
                             ok = 0
                     if ok != 0:
@@ -425,7 +435,7 @@ def place_kernel(
                     if ok != 0:
                         position[e, i, 0] = x
                         position[e, i, 1] = y
-                        orientation[e, i] = _TWO_PI * uniform_open(w2)
+                        orientation[e, i] = _TWO_PI * ti.cast(uniform_open(w2), ti.f64)
                         placed = 1
                     attempt += 1
                 if placed == 0:
@@ -433,18 +443,20 @@ def place_kernel(
                     position[e, i, 0] = -1.0e6  # parked far outside: reported as a failure
                     position[e, i, 1] = 0.0
                 image[e, i] = 0
-                y_unwrapped[e, i] = ti.cast(position[e, i, 1], ti.f64)
+                y_unwrapped[e, i] = position[e, i, 1]
             failures[e] = missing
             reset_count[e] += 1
             neighbour_count[e, 0] = -1  # the Verlet list must be rebuilt
+            cache_valid[e] = 0  # and the wall / flow lookups refreshed
 
 
 @ti.kernel
 def sample_robots_kernel(
-    position: F32_3, field: F32_2, inv_dx: ti.f32, periodic_x: ti.i32, n_robots: ti.i32,
+    position: F64_3, field: F32_2, inv_dx: ti.f32, periodic_x: ti.i32, n_robots: ti.i32,
     out: F32_2,
 ):
     """``out[e, r]`` = the scalar grid ``field`` (bilinear) at the position of robot r of env e."""
     for e, r in ti.ndrange(position.shape[0], n_robots):
-        out[e, r] = sample_scalar(field, position[e, r, 0], position[e, r, 1], inv_dx,
+        out[e, r] = sample_scalar(field, ti.cast(position[e, r, 0], ti.f32),
+                                  ti.cast(position[e, r, 1], ti.f32), inv_dx,
                                   periodic_x)

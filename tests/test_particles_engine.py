@@ -1,0 +1,261 @@
+"""ParticleEngine: one step against the NumPy reference, exact limits, determinism, API errors."""
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+import torch
+
+from taichi_capillary.config import ConfigError
+from taichi_capillary.geometry import Geometry
+from taichi_capillary.particles import ParticleEngine, SystemConfig
+from taichi_capillary.particles.reference import inputs_from_engine, reference_step
+
+
+class _Grid:
+    """Minimal stand-in for FlowField / ChemicalField (the engine reads these attributes)."""
+
+    def __init__(self, dx_um, velocity=None, concentration=None):
+        self.dx_um = dx_um
+        self.velocity = velocity
+        self.concentration = concentration
+
+
+def _channel(ny=64, nx=40, left=8, right=32, dx=0.4):
+    mask = np.zeros((ny, nx), dtype=np.uint8)
+    mask[:, left:right] = 1
+    x = (np.arange(nx) + 0.5) * dx
+    profile = np.clip((x - left * dx) * (right * dx - x), 0, None)
+    profile /= profile[mask[0] == 1].mean()
+    velocity = np.zeros((ny, nx, 2), dtype=np.float32)
+    velocity[..., 1] = -profile
+    velocity[..., 0] = 0.2 * profile
+    return Geometry(mask, dx), _Grid(dx, velocity=velocity)
+
+
+def _crowded_engine(taichi_cpu):
+    geometry, flow = _channel()
+    engine = ParticleEngine(SystemConfig(n_robots=3, rbc_count=9), geometry, flow, None, 3)
+    engine.set_env_parameters(radius_um=torch.tensor([0.5, 1.0, 1.4]),
+                              speed_bl_per_s=torch.tensor([5.0, 2.5, 1.0]),
+                              flow_scale=torch.tensor([0.5, 0.1, 1.0]),
+                              seed=torch.tensor([3, 4, 2**40 + 5]))
+    engine.reset()
+    return engine
+
+
+def test_reset_places_particles_without_overlap_inside_fluid_and_robots_in_upper_half(taichi_cpu):
+    engine = _crowded_engine(taichi_cpu)
+    pos = engine.position_um.numpy().astype(np.float64)
+    radius = engine.radius_um.numpy()
+    distance = engine.signed_distance_at(engine.position_um)
+    assert np.all(distance >= radius - 1e-4)
+    gap = np.linalg.norm(pos[:, :, None] - pos[:, None, :], axis=-1)
+    contact = radius[:, :, None] + radius[:, None, :]
+    off_diagonal = ~np.eye(pos.shape[1], dtype=bool)
+    assert np.all(gap[:, off_diagonal] >= contact[:, off_diagonal] - 1e-4)
+    assert np.all(pos[:, :3, 1] >= 0.5 * engine.height_um)
+    before = pos.copy()
+    engine.reset(torch.tensor([False, True, False]))
+    after = engine.position_um.numpy()
+    np.testing.assert_array_equal(after[[0, 2]], before[[0, 2]])
+    assert not np.array_equal(after[1], before[1])  # a new reset count gives a new start
+
+
+def test_one_step_matches_numpy_reference_with_contacts_walls_flow_and_caps(taichi_cpu):
+    engine = _crowded_engine(taichi_cpu)
+    # pack particles into contact with each other and the walls (and one behind the wall
+    # surface) so that pair forces, wall forces, the displacement cap and the push-back all act
+    pos = engine.position_um
+    pos[0, 0] = torch.tensor([3.3, 5.0])  # 0.1 µm from the left wall surface (x = 3.2)
+    pos[0, 1] = torch.tensor([6.0, 5.0])
+    pos[0, 2] = torch.tensor([7.2, 5.4])  # overlaps particle 1
+    pos[1, 3] = torch.tensor([3.1, 12.0])  # behind the wall surface
+    pos[2, 4] = torch.tensor([6.4, 20.0])
+    pos[2, 5] = torch.tensor([6.4, 22.2])  # RBC-RBC overlap
+    pos[2, 6] = torch.tensor([6.4, 25.62])  # across the periodic seam from particle 7
+    pos[2, 7] = torch.tensor([6.6, 0.1])
+    engine.positions_changed()
+    actions = torch.tensor([[0, 1, 2], [3, 0, 0], [2, 1, 0]], dtype=torch.int32)
+    for _ in range(3):
+        inputs = inputs_from_engine(engine, actions.numpy())
+        expected = reference_step(inputs)
+        counters_before = {k: v.clone() for k, v in engine.counters.items()}
+        engine.advance(actions, 1)
+        np.testing.assert_allclose(engine.position_um.numpy(), expected["position"], atol=2e-5)
+        np.testing.assert_allclose(engine.orientation_rad.numpy(), expected["orientation"],
+                                   atol=2e-6)
+        caps = engine.counters["displacement_caps"] - counters_before["displacement_caps"]
+        pushes = engine.counters["wall_pushbacks"] - counters_before["wall_pushbacks"]
+        np.testing.assert_array_equal(caps.numpy(), expected["capped"].sum(-1))
+        np.testing.assert_array_equal(pushes.numpy(), expected["pushed"].sum(-1))
+    assert int(engine.counters["displacement_caps"].sum()) > 0
+    assert int(engine.counters["wall_pushbacks"].sum()) > 0
+
+
+def test_one_step_matches_numpy_reference_in_open_box_with_passive_rotation(taichi_cpu):
+    config = SystemConfig(n_robots=4, rbc_count=5, rbc_rotational_diffusion=True,
+                          open_box_width_um=12.0, open_box_height_um=10.0)
+    engine = ParticleEngine(config, None, None, None, 2)
+    engine.reset()
+    engine.position_um[0, 0] = torch.tensor([0.2, 5.0])
+    engine.position_um[0, 1] = torch.tensor([11.5, 5.3])  # in contact across the x seam
+    engine.positions_changed()
+    actions = torch.tensor([[0, 0, 1, 3], [2, 0, 0, 0]], dtype=torch.int32)
+    for _ in range(3):
+        expected = reference_step(inputs_from_engine(engine, actions.numpy()))
+        engine.advance(actions, 1)
+        np.testing.assert_allclose(engine.position_um.numpy(), expected["position"], atol=2e-5)
+        np.testing.assert_allclose(engine.orientation_rad.numpy(), expected["orientation"],
+                                   atol=2e-6)
+
+
+def test_zero_temperature_swimming_drifts_by_force_over_friction_times_time(taichi_cpu):
+    config = SystemConfig(n_robots=3, rbc_count=0, temperature_k=0.0)
+    engine = ParticleEngine(config, None, None, None, 2)
+    engine.set_env_parameters(radius_um=torch.tensor([1.0, 2.0]),
+                              speed_bl_per_s=torch.tensor([2.5, 1.0]))
+    engine.reset()
+    start = engine.position_um.clone().double()
+    start[..., 1] = engine.y_unwrapped_um
+    theta = engine.orientation_rad.clone().double()
+    actions = torch.zeros((2, 3), dtype=torch.int32)
+    actions[:, 2] = 3  # idle: must not move at all
+    engine.advance(actions, 500)
+    end = engine.position_unwrapped_um()
+    speed = torch.tensor([5.0, 4.0], dtype=torch.float64)  # v = F / gamma_t = n 2a
+    time_s = 500 * config.dt_s
+    drift = end - start
+    dx = drift[..., 0] - engine.width_um * torch.round(drift[..., 0] / engine.width_um)
+    for k in range(2):
+        expected_x = speed[:, None] * time_s * torch.cos(theta[:, k : k + 1])
+        expected_y = speed[:, None] * time_s * torch.sin(theta[:, k : k + 1])
+        np.testing.assert_allclose(dx[:, k : k + 1], expected_x, atol=2e-4)
+        np.testing.assert_allclose(drift[:, k : k + 1, 1], expected_y, atol=2e-4)
+    assert torch.all(drift[:, 2] == 0)
+    assert torch.all(engine.orientation_rad.double() == theta)
+
+
+def test_zero_temperature_rotation_turns_at_rotation_rate(taichi_cpu):
+    config = SystemConfig(n_robots=3, rbc_count=0, temperature_k=0.0)
+    engine = ParticleEngine(config, None, None, None, 1)
+    engine.reset()
+    theta = engine.orientation_rad.clone().double()
+    engine.advance(torch.tensor([[1, 2, 3]]), 250)
+    turned = engine.orientation_rad.double() - theta
+    expected = 10.472 * 250 * config.dt_s
+    np.testing.assert_allclose(turned[0].numpy(), [expected, -expected, 0.0], atol=2e-5)
+
+
+def test_uniform_flow_displaces_every_particle_by_u_times_t(taichi_cpu):
+    velocity = np.zeros((10, 12, 2), dtype=np.float32)
+    velocity[..., 0] = 0.6
+    velocity[..., 1] = -0.8
+    flow = _Grid(5.0, velocity=velocity)
+    config = SystemConfig(n_robots=2, rbc_count=3, temperature_k=0.0)
+    engine = ParticleEngine(config, None, flow, None, 2)
+    engine.set_env_parameters(flow_scale=torch.tensor([0.1, 0.5]))
+    engine.reset()
+    assert (engine.width_um, engine.height_um) == (60.0, 50.0)
+    start = engine.position_unwrapped_um()
+    engine.advance(torch.full((2, 2), 3), 1000)
+    drift = engine.position_unwrapped_um() - start
+    dx = drift[..., 0] - 60.0 * torch.round(drift[..., 0] / 60.0)
+    mean_speed = engine.swim_speed_um_per_s * torch.tensor([0.1, 0.5], dtype=torch.float64)
+    time_s = 1000 * config.dt_s
+    np.testing.assert_allclose(dx, (0.6 * mean_speed * time_s)[:, None].expand(-1, 5), atol=2e-4)
+    np.testing.assert_allclose(drift[..., 1], (-0.8 * mean_speed * time_s)[:, None].expand(-1, 5),
+                               atol=2e-4)
+
+
+def test_split_advances_are_bit_identical_to_one_advance(taichi_cpu):
+    engines = []
+    for _ in range(2):
+        engine = _crowded_engine(taichi_cpu)
+        engines.append(engine)
+    actions = torch.tensor([[0, 0, 1], [0, 2, 0], [0, 0, 0]], dtype=torch.int32)
+    engines[0].advance(actions, 120)
+    for chunk in (1, 49, 50, 20):
+        engines[1].advance(actions, chunk)
+    for name in ("position_um", "orientation_rad", "y_unwrapped_um"):
+        assert torch.equal(getattr(engines[0], name), getattr(engines[1], name)), name
+
+
+def test_env_result_does_not_depend_on_batch_size_and_seeds_matter(taichi_cpu):
+    geometry, flow = _channel()
+    config = SystemConfig(n_robots=2, rbc_count=6)
+    small = ParticleEngine(config, geometry, flow, None, 2)
+    large = ParticleEngine(config, geometry, flow, None, 4)
+    small.set_env_parameters(seed=torch.tensor([10, 11]))
+    large.set_env_parameters(seed=torch.tensor([10, 11, 10, 12]))
+    for engine in (small, large):
+        engine.reset()
+        engine.advance(None, 100)
+    assert torch.equal(small.position_um, large.position_um[:2])
+    assert not torch.equal(large.position_um[0], large.position_um[2])  # env index matters
+    assert not torch.equal(large.position_um[1], large.position_um[3])  # the seed matters
+
+
+_THREAD_SCRIPT = textwrap.dedent("""
+    import sys, numpy as np, torch
+    from taichi_capillary.runtime import init_taichi
+    init_taichi("cpu", threads=int(sys.argv[1]))
+    from taichi_capillary.particles import ParticleEngine, SystemConfig
+    config = SystemConfig(n_robots=4, rbc_count=40, open_box_width_um=40.0,
+                          open_box_height_um=30.0)
+    engine = ParticleEngine(config, None, None, None, 7)
+    engine.reset()
+    actions = torch.tensor([[0, 1, 2, 3]] * 7, dtype=torch.int32)
+    engine.advance(actions, 300)
+    np.save(sys.argv[2], engine.position_um.numpy())
+""")
+
+
+def test_trajectories_are_bit_identical_with_one_and_two_threads(tmp_path):
+    outputs = []
+    for threads in (1, 2):
+        path = tmp_path / f"threads{threads}.npy"
+        subprocess.run([sys.executable, "-c", _THREAD_SCRIPT, str(threads), str(path)],
+                       check=True, capture_output=True, timeout=300)
+        outputs.append(np.load(path))
+    np.testing.assert_array_equal(outputs[0], outputs[1])
+    assert np.isfinite(outputs[0]).all() and outputs[0].std() > 1.0
+
+
+def test_robot_concentration_samples_the_field_bilinearly(taichi_cpu):
+    geometry, flow = _channel()
+    fine = 0.1
+    ny, nx = geometry.ny * 4, geometry.nx * 4
+    x = (np.arange(nx) + 0.5) * fine
+    field = _Grid(fine, concentration=np.broadcast_to(3.0 * x + 1.0, (ny, nx)).copy())
+    engine = ParticleEngine(SystemConfig(n_robots=3, rbc_count=2), geometry, flow, field, 2)
+    engine.reset()
+    values = engine.robot_concentration()
+    assert values.shape == (2, 3)
+    expected = 3.0 * engine.position_um[:, :3, 0] + 1.0
+    np.testing.assert_allclose(values.numpy(), expected.numpy(), rtol=1e-5)
+
+
+def test_bad_inputs_fail_with_messages_that_say_what_to_fix(taichi_cpu):
+    geometry, flow = _channel()
+    with pytest.raises(ValueError, match="does not match the geometry"):
+        ParticleEngine(SystemConfig(), geometry, _Grid(0.4, np.zeros((3, 3, 2))), None, 1)
+    engine = ParticleEngine(SystemConfig(n_robots=2, rbc_count=1), geometry, flow, None, 2)
+    with pytest.raises(ValueError, match=r"actions must have shape \[2, 2\]"):
+        engine.advance(torch.zeros(3, dtype=torch.int32), 1)
+    with pytest.raises(ValueError, match="one value per env"):
+        engine.set_env_parameters(radius_um=torch.ones(3))
+    with pytest.raises(ValueError, match="without a chemical field"):
+        engine.robot_concentration()
+    crowded = ParticleEngine(SystemConfig(n_robots=2, rbc_count=400, placement_attempts=200),
+                             geometry, flow, None, 1)
+    with pytest.raises(ValueError, match="could not place"):
+        crowded.reset()
+    with pytest.raises(ConfigError, match="unknown key"):
+        from taichi_capillary.config import from_mapping
+
+        from_mapping(SystemConfig, {"n_robot": 3})
+    with pytest.raises(ConfigError, match="dt_s must be positive"):
+        SystemConfig(dt_s=0.0)
