@@ -287,7 +287,8 @@ def rasterise(curves: list[Curve], config: BedConfig) -> np.ndarray:
             distance2 = (cx - start[0] - t * seg[0]) ** 2 + (cy - start[1] - t * seg[1]) ** 2
             inside |= distance2 <= radius * radius
         wrapped = np.mod(rows, config.height_px)
-        image[np.ix_(wrapped, columns)] |= inside
+        # ufunc.at accumulates repeated rows (a curve longer than one period wraps onto itself).
+        np.logical_or.at(image, (wrapped[:, None], columns[None, :]), inside)
     return image
 
 
