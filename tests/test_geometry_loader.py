@@ -188,3 +188,12 @@ def test_cli_info_prints_the_statistics_table(tmp_path, capsys) -> None:
     assert main(["geometry", "info", str(path), "--um-per-px", "0.5"]) == 0
     text = capsys.readouterr().out
     assert "20 x 24 px" in text and "nothing changed" in text
+
+
+def test_geometry_help_lists_the_loader_options(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["geometry", "info", "--help"])
+    text = capsys.readouterr().out
+    for option in ("--y-um", "--width-um", "--um-per-px", "--threshold", "--invert", "--mirror"):
+        assert option in text
+    assert main(["geometry"]) == 2 and "default" in capsys.readouterr().out
