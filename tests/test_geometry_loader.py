@@ -197,3 +197,10 @@ def test_geometry_help_lists_the_loader_options(capsys) -> None:
     for option in ("--y-um", "--width-um", "--um-per-px", "--threshold", "--invert", "--mirror"):
         assert option in text
     assert main(["geometry"]) == 2 and "default" in capsys.readouterr().out
+
+
+def test_info_suggests_invert_when_the_x_edges_are_fluid(tmp_path, capsys) -> None:
+    image = np.full((16, 20), 255, dtype=np.uint8)
+    image[:, 8:12] = 0   # a dark vessel on a light background, loaded without --invert
+    assert main(["geometry", "info", str(_save(tmp_path / "dark.png", image))]) == 0
+    assert "pass --invert" in capsys.readouterr().out

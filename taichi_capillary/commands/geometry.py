@@ -113,6 +113,14 @@ def write_mask_png(path: Path, geometry, metadata: dict) -> None:
         image.save(tmp, format="PNG", pnginfo=info, optimize=True)
 
 
+def _hint(geometry, report) -> str | None:
+    """A likely-inverted image: most of the x-edge pixels were fluid."""
+    if report is not None and report.edge_pixels_walled > geometry.ny:
+        return ("note: more than half of the x-edge pixels were fluid and were walled; if the "
+                "vessels are dark in this image, pass --invert")
+    return None
+
+
 def _table(rows: list[tuple[str, str]]) -> str:
     width = max(len(key) for key, _ in rows)
     return "\n".join(f"  {key:<{width}}  {value}" for key, value in rows)
@@ -165,6 +173,8 @@ def run_info(args: argparse.Namespace) -> int:
     if report is not None:
         print("clean-up" + ("" if report.changed else " (nothing changed)") + ":")
         print(_table([(line.split(": ")[0], line.split(": ", 1)[1]) for line in report.lines()]))
+    if _hint(geometry, report):
+        print(_hint(geometry, report))
     return 0
 
 
@@ -177,4 +187,6 @@ def run_clean(args: argparse.Namespace) -> int:
     print(f"wrote {args.out} ({geometry.nx} x {geometry.ny} px, dx {geometry.dx_um:.6f} µm)")
     if report is not None:
         print("\n".join(f"  {line}" for line in report.lines()))
+    if _hint(geometry, report):
+        print(_hint(geometry, report))
     return 0
