@@ -386,3 +386,31 @@ class ParticleEngine:
                 "width_um": self.width_um, "height_um": self.height_um, "dx_um": self.dx_um,
                 "walls": bool(self.has_walls), "periodic_x": bool(self.periodic_x),
                 "lumen_area_um2": self.lumen_area_um2}
+
+    # ------------------------------------------------------------------------------------------
+    # Resuming
+    # ------------------------------------------------------------------------------------------
+
+    _STATE_TENSORS = ("position_um", "orientation_rad", "y_unwrapped_um", "image", "step",
+                      "reset_count", "_counters", "_seed", "_neighbours", "_neighbour_count",
+                      "_reference", "_force", "_lookup", "_cache_valid")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that determines the future of the run, caches included, so that a run
+        restored with :meth:`load_state_dict` continues bit for bit as if never interrupted."""
+        state = {name: getattr(self, name).clone() for name in self._STATE_TENSORS}
+        state["robot_settings"] = {k: v.clone() for k, v in self._robot_settings.items()}
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`state_dict` of an engine with the same configuration."""
+        settings = state["robot_settings"]
+        self.set_env_parameters(radius_um=settings["radius"], speed_bl_per_s=settings["speed"],
+                                flow_scale=settings["scale"])
+        for name in self._STATE_TENSORS:
+            target = getattr(self, name)
+            value = state[name]
+            if tuple(value.shape) != tuple(target.shape):
+                raise ValueError(f"engine state {name!r} has shape {tuple(value.shape)}, this "
+                                 f"engine expects {tuple(target.shape)}: different system size")
+            target.copy_(value.to(target.device))
