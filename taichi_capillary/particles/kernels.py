@@ -231,8 +231,8 @@ def euler_maruyama_step(
     turn = 0.0
     if is_robot:
         if action == 0:
-            step_x += swim_step * ti.cos(theta)
-            step_y += swim_step * ti.sin(theta)
+            step_x += ti.cast(swim_step * ti.cos(theta), ti.f32)  # float64 trig: theta is
+            step_y += ti.cast(swim_step * ti.sin(theta), ti.f32)  # not wrapped
         elif action == 1:
             turn = turn_step
         elif action == 2:
