@@ -19,6 +19,7 @@ Usage: python benchmarks/lbm_throughput.py [--precision f64] [--threads 2] [--st
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -50,25 +51,26 @@ def load_mask(spec: str) -> tuple[np.ndarray, str]:
     return np.ascontiguousarray(image[::-1]).astype(np.uint8), spec
 
 
-def bench_taichi(mask, precision, steps, tolerance, max_steps):
+def taichi_solver(mask, precision, tolerance, max_steps):
+    """(advance(steps) that synchronises, steady-state solve) for our solver."""
     import lbm
 
     config = lbm.SolverConfig(precision=precision, tolerance=tolerance, max_steps=max_steps)
     lattice = lbm.BatchedLattice(mask, config)
     lattice.advance(4)  # compile
     lattice.cell_fields()
-    best = float("inf")
-    for _ in range(3):
-        started = time.perf_counter()
+
+    def advance(steps: int) -> None:
         lattice.advance(steps)
-        lattice.cell_fields()  # synchronises
-        best = min(best, time.perf_counter() - started)
-    rate = lattice.n_cells * steps / best
-    started = time.perf_counter()
-    result = lbm.solve_steady(mask, config)
-    steady_s = time.perf_counter() - started
-    return {"rate": rate, "steady_s": steady_s, "steady_steps": result.steps,
-            "converged": result.converged, "velocity": result.velocity}
+        lattice.cell_fields()  # copies to the host, so the timing includes all work
+
+    def steady() -> dict:
+        started = time.perf_counter()
+        result = lbm.solve_steady(mask, config)
+        return {"steady_s": time.perf_counter() - started, "steady_steps": result.steps,
+                "converged": result.converged, "velocity": result.velocity}
+
+    return advance, steady
 
 
 def build_lbmpy(mask, precision, threads):
@@ -107,36 +109,45 @@ def lbmpy_velocity(step) -> np.ndarray:
     return velocity
 
 
-def bench_lbmpy(mask, precision, threads, steps, tolerance, max_steps):
+def lbmpy_solver(mask, precision, threads, tolerance, max_steps):
+    """(advance(steps), steady-state solve, code-generation seconds) for lbmpy."""
     started = time.perf_counter()
-    step = build_lbmpy(mask, precision, threads)
-    step.run(2)
-    setup_s = time.perf_counter() - started
-    loop = step.get_time_loop()
-    best = float("inf")
-    for _ in range(3):
-        started = time.perf_counter()
-        loop.run(steps)
-        best = min(best, time.perf_counter() - started)
-    rate = int(mask.sum()) * steps / best
     step = build_lbmpy(mask, precision, threads)
     loop = step.get_time_loop()  # built once; each run ends with the velocity getter
-    fluid = mask != 0
-    started = time.perf_counter()
-    old = lbmpy_velocity(step)[fluid]
-    taken, converged = 0, False
-    while taken < max_steps:
-        loop.run(100)
-        taken += 100
-        new = lbmpy_velocity(step)[fluid]
-        residual = np.linalg.norm(new - old) / np.linalg.norm(new)
-        old = new
-        if residual < tolerance:
-            converged = True
-            break
-    steady_s = time.perf_counter() - started
-    return {"rate": rate, "steady_s": steady_s, "steady_steps": taken, "converged": converged,
-            "velocity": lbmpy_velocity(step), "setup_s": setup_s}
+    loop.run(2)
+    setup_s = time.perf_counter() - started
+
+    def steady() -> dict:
+        fresh = build_lbmpy(mask, precision, threads)
+        fresh_loop = fresh.get_time_loop()
+        fluid = mask != 0
+        started = time.perf_counter()
+        old = lbmpy_velocity(fresh)[fluid]
+        taken, converged = 0, False
+        while taken < max_steps:
+            fresh_loop.run(100)
+            taken += 100
+            new = lbmpy_velocity(fresh)[fluid]
+            residual = np.linalg.norm(new - old) / np.linalg.norm(new)
+            old = new
+            if residual < tolerance:
+                converged = True
+                break
+        return {"steady_s": time.perf_counter() - started, "steady_steps": taken,
+                "converged": converged, "velocity": lbmpy_velocity(fresh)}
+
+    return loop.run, steady, setup_s
+
+
+def best_times(advancers: dict, steps: int, rounds: int) -> dict:
+    """Best wall time of ``steps`` steps per solver, the solvers taking turns each round."""
+    best = {name: float("inf") for name in advancers}
+    for _ in range(rounds):
+        for name, advance in advancers.items():
+            started = time.perf_counter()
+            advance(steps)
+            best[name] = min(best[name], time.perf_counter() - started)
+    return best
 
 
 def main() -> None:
@@ -146,6 +157,8 @@ def main() -> None:
     parser.add_argument("--precision", choices=["f32", "f64"], default="f64")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads for both solvers")
     parser.add_argument("--steps", type=int, default=1000, help="steps per throughput timing")
+    parser.add_argument("--rounds", type=int, default=5,
+                        help="timing rounds, the solvers taking turns; the best counts")
     parser.add_argument("--tol", type=float, default=1e-6, help="steady-state tolerance")
     parser.add_argument("--max-steps", type=int, default=40_000, help="steady-state step cap")
     args = parser.parse_args()
@@ -161,35 +174,41 @@ def main() -> None:
           f"({fluid_cells / mask.size:.3f}); {args.precision}, {args.threads} threads")
     print(f"copy bandwidth: {bandwidth:.1f} GB/s (read + write)")
 
-    ours = bench_taichi(mask, args.precision, args.steps, args.tol, args.max_steps)
-    # per fluid-cell update: 9 populations read and written, 8 int32 gather indices read
-    ours_bytes = 2 * 9 * value_bytes + 8 * 4
-    rows = [("taichi-capillary lbm (sparse)", ours, ours["rate"] * ours_bytes / 1e9)]
+    advancers, steadies = {}, {}
+    advancers["ours"], steadies["ours"] = taichi_solver(mask, args.precision, args.tol,
+                                                        args.max_steps)
+    setup_s = None
     try:
-        theirs = bench_lbmpy(mask, args.precision, args.threads, args.steps, args.tol,
-                             args.max_steps)
+        advancers["lbmpy"], steadies["lbmpy"], setup_s = lbmpy_solver(
+            mask, args.precision, args.threads, args.tol, args.max_steps)
     except ImportError as error:
-        theirs = None
         print(f"lbmpy not available ({error}); install the 'bench' extra to compare")
-    if theirs is not None:
-        # lbmpy streams every cell of the dense grid: 9 read + 9 written per cell
-        dense_bytes = 2 * 9 * value_bytes * mask.size / fluid_cells
-        rows.append(("lbmpy 2.0 (dense, generated C)", theirs,
-                     theirs["rate"] * dense_bytes / 1e9))
-    print(f"{'solver':<32}{'fluid-cell updates/s':>22}{'steady (s)':>12}{'steps':>8}"
-          f"{'memory-bound fraction':>24}")
-    for label, result, traffic in rows:
+    best = best_times(advancers, args.steps, args.rounds)
+    results = {name: {"rate": fluid_cells * args.steps / best[name], **steady()}
+               for name, steady in steadies.items()}
+    # bytes per fluid-cell update: ours reads and writes 9 populations and reads 8 int32
+    # gather indices; lbmpy streams every cell of the dense grid (9 read + 9 written per cell)
+    traffic = {"ours": 2 * 9 * value_bytes + 8 * 4,
+               "lbmpy": 2 * 9 * value_bytes * mask.size / fluid_cells}
+    labels = {"ours": "taichi-capillary lbm (sparse)", "lbmpy": "lbmpy 2.0 (dense, generated C)"}
+    print(f"{'solver':<31}{'fluid-cell updates/s':>21}{'steady (s)':>11}{'steps':>7}"
+          f"{'at best rate (s)':>17}{'of memory bound':>16}")
+    for name, result in results.items():
         flag = "" if result["converged"] else " (cap)"
-        print(f"{label:<32}{result['rate'] / 1e6:>18.2f} M/s{result['steady_s']:>12.1f}"
-              f"{result['steady_steps']:>8}{flag}{traffic / bandwidth:>23.1%}")
-    if theirs is not None:
+        compute_s = result["steady_steps"] * fluid_cells / result["rate"]
+        fraction = result["rate"] * traffic[name] / 1e9 / bandwidth
+        print(f"{labels[name]:<31}{result['rate'] / 1e6:>17.2f} M/s{result['steady_s']:>11.1f}"
+              f"{result['steady_steps']:>7}{flag}{compute_s:>17.1f}{fraction:>16.1%}")
+    if "lbmpy" in results:
+        ours, theirs = results["ours"], results["lbmpy"]
         print(f"ratio ours/lbmpy: {ours['rate'] / theirs['rate']:.2f}x fluid-cell updates/s, "
               f"{theirs['steady_s'] / ours['steady_s']:.2f}x faster to the steady state "
-              f"(lbmpy code generation {theirs['setup_s']:.1f} s, excluded)")
+              f"(lbmpy code generation {setup_s:.1f} s, excluded)")
         fluid = mask != 0
         scale = np.abs(ours["velocity"][fluid]).max()
         agreement = np.abs(ours["velocity"][fluid] - theirs["velocity"][fluid]).max() / scale
         print(f"steady fields agree to {agreement:.1e} (max |u_ours - u_lbmpy| / max |u|)")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
