@@ -116,7 +116,8 @@ def solve_steady_batch(
         flux_change = np.array([_relative_change(flux[b], flux_old[b]) for b in range(batch_size)])
         for b in range(batch_size):
             history[b].append((lattice.steps, residual[b], flux_change[b], flux[b]))
-        converged = (residual < config.tolerance) & (flux_change < config.tolerance)
+        # A lattice that met the rule stays converged while the rest of the batch finishes.
+        converged |= (residual < config.tolerance) & (flux_change < config.tolerance)
         velocity_old, flux_old = velocity, flux
         if progress is not None:
             progress(lattice.steps, config.max_steps, float(np.max(residual)))
