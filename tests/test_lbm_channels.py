@@ -116,3 +116,23 @@ def test_solver_config_unknown_key_is_rejected():
 
     with pytest.raises(ConfigError, match="valid keys"):
         from_mapping(lbm.SolverConfig, {"viscosity": 0.2})
+
+
+def test_batched_solve_gives_each_mask_its_own_poiseuille_profile(taichi_cpu):
+    import lbm
+    from taichi_capillary.analytic.channel_flow import cell_centres, poiseuille_velocity
+
+    widths = (4, 9)
+    masks = np.zeros((2, 3, 12), dtype=np.uint8)
+    for b, width in enumerate(widths):
+        masks[b, :, 1:1 + width] = 1  # wall columns around each channel
+    config = lbm.SolverConfig(tolerance=1e-13, max_steps=100_000)
+    results = lbm.solve_steady_batch(masks, config)
+    assert len(results) == 2
+    for result, width in zip(results, widths, strict=True):
+        assert result.converged
+        expected = poiseuille_velocity(cell_centres(width), width, config.force_lu,
+                                       config.viscosity_lu)
+        measured = -result.velocity[0, 1:1 + width, 1]
+        assert np.abs(measured - expected).max() / expected.max() < 1e-9
+        assert np.all(result.velocity[:, 1 + width:] == 0)
