@@ -29,16 +29,19 @@ def _place(env: ChemotaxisEnv, x_um: float, y_um: float, angle_rad: float) -> No
     engine.position_um[:, 0, 1] = y_um
     engine.y_unwrapped_um[:, 0] = y_um
     engine.orientation_rad[:, 0] = angle_rad
+    engine.positions_changed()
     env._previous.copy_(env._concentration())
 
 
-@pytest.mark.parametrize(("angle", "approaching"), [(math.pi / 2, True), (-math.pi / 2, False)])
+@pytest.mark.parametrize(("angle", "approaching"), [(-math.pi / 2, True), (math.pi / 2, False)])
 def test_reward_is_positive_towards_the_source_and_zero_away(default_scene, taichi_cpu,
                                                              angle: float,
                                                              approaching: bool) -> None:
-    # The source (119, 175) um sits in the vertical feeder; start 25 um below it on its axis.
+    # The source (119, 175) um sits in the feeder at the top; the drainer at the bottom continues
+    # it through the periodic seam. From (119, 6) swimming down approaches the source across
+    # the seam (15 um away), swimming up goes away from it into the drainer.
     env = _env(default_scene, n_robots=1, flow_scale=0.0)
-    _place(env, 119.0, 150.0, angle)
+    _place(env, 119.0, 6.0, angle)
     total_reward, total_observation = 0.0, 0.0
     for _ in range(5):
         translate = torch.zeros(1, 1, dtype=torch.int64)
@@ -72,9 +75,11 @@ def test_episode_end_truncates_without_moving_the_system(default_scene, taichi_c
 
 def test_drift_rule_resets_only_envs_with_two_drifted_robots(default_scene, taichi_cpu) -> None:
     env = _env(default_scene, n_envs=3, n_robots=3, decisions_per_episode=1)
-    threshold = env.config.drift_threshold_um
-    env.engine.y_unwrapped_um[0, :2] = threshold - 50.0   # two robots far below: reset
-    env.engine.y_unwrapped_um[1, :1] = threshold - 50.0   # one robot below: no reset
+    engine = env.engine
+    # Robots carried two periods down by the flow (unwrapped y = y - 2 H, below -0.4 x 184 um).
+    engine.image[0, :2] = -2   # two robots far below: reset
+    engine.image[1, :1] = -2   # one robot below: no reset
+    engine.y_unwrapped_um.copy_(engine.position_um[..., 1] + engine.image * env.height_um)
     _, _, _, _, info = env.step(torch.full((3, 3), 3, dtype=torch.int64))
     assert info["system_reset"].tolist() == [True, False, False]
     assert float(env.engine.y_unwrapped_um[0, :3].min()) > 0.0  # fresh start in the upper half

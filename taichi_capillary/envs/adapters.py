@@ -19,7 +19,8 @@ import numpy as np
 from taichi_capillary.envs.chemotaxis import ACTION_NAMES, ChemotaxisConfig, ChemotaxisEnv
 
 
-def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> ChemotaxisEnv:
+def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> tuple[ChemotaxisEnv, float]:
+    """A one-environment core and the largest possible |observation|."""
     from taichi_capillary.training import make_engine
 
     if scene is None:
@@ -29,13 +30,17 @@ def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> ChemotaxisE
     # The adapters run single episodes; the system resets happen through reset().
     config = dataclasses.replace(config, reset_every_episodes=2**62,
                                  drift_reset_robots=config.n_robots + 1)
-    return ChemotaxisEnv(make_engine(scene, config, 1, device), config, scene.geometry.height_um)
+    core = ChemotaxisEnv(make_engine(scene, config, 1, device), config, scene.geometry.height_um)
+    bound = config.observation_weight * config.concentration_scale * float(
+        np.max(scene.field.concentration))
+    return core, bound
 
 
-def _spaces():
+def _spaces(bound: float):
+    """|o| = w |f(t) - f(t - dt)| <= w max f."""
     from gymnasium import spaces
 
-    observation = spaces.Box(low=-np.inf, high=np.inf, shape=(1,), dtype=np.float32)
+    observation = spaces.Box(low=-bound, high=bound, shape=(1,), dtype=np.float32)
     return observation, spaces.Discrete(len(ACTION_NAMES))
 
 
@@ -60,10 +65,10 @@ class ChemotaxisParallelEnv(_ParallelBase):
     def __init__(self, scene: Any = None, config: ChemotaxisConfig | None = None,
                  device: str = "cpu") -> None:
         config = config or ChemotaxisConfig()
-        self.core = _make_core(scene, config, device)
+        self.core, bound = _make_core(scene, config, device)
         self.possible_agents = [f"robot_{k}" for k in range(config.n_robots)]
         self.agents: list[str] = []
-        self._observation_space, self._action_space = _spaces()
+        self._observation_space, self._action_space = _spaces(bound)
         self._seeded = False
 
     def observation_space(self, agent: str):
@@ -74,9 +79,10 @@ class ChemotaxisParallelEnv(_ParallelBase):
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None or not self._seeded:
-            self.core.set_parameters(seeds=_seed_tensor(seed))
             self._seeded = True
-        observation, _ = self.core.reset()
+            observation, _ = self.core.reset(seed=_resolve_seed(seed))
+        else:
+            observation, _ = self.core.reset()
         self.agents = list(self.possible_agents)
         return self._split(observation[0].cpu().numpy()), {a: {} for a in self.agents}
 
@@ -109,15 +115,19 @@ class ChemotaxisGymEnv(_GymBase):
     def __init__(self, scene: Any = None, config: ChemotaxisConfig | None = None,
                  device: str = "cpu") -> None:
         config = dataclasses.replace(config or ChemotaxisConfig(), n_robots=1)
-        self.core = _make_core(scene, config, device)
-        self.observation_space, self.action_space = _spaces()
+        self.core, bound = _make_core(scene, config, device)
+        self.observation_space, self.action_space = _spaces(bound)
         self._seeded = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
         if seed is not None or not self._seeded:
-            self.core.set_parameters(seeds=_seed_tensor(seed))
+            if seed is None:
+                seed = int(self.np_random.integers(2**62))
             self._seeded = True
-        observation, _ = self.core.reset()
+            observation, _ = self.core.reset(seed=_resolve_seed(seed))
+        else:
+            observation, _ = self.core.reset()
         return observation[0, 0].cpu().numpy().astype(np.float32), {}
 
     def step(self, action: int):
@@ -131,9 +141,8 @@ class ChemotaxisGymEnv(_GymBase):
                 bool(terminated[0, 0]), bool(truncated[0, 0]), {})
 
 
-def _seed_tensor(seed: int | None):
-    from taichi_capillary.envs.chemotaxis import env_seeds
-
+def _resolve_seed(seed: int | None) -> int:
+    """The seed to pass to ``ChemotaxisEnv.reset`` (a fresh one if None)."""
     if seed is None:
         seed = int(np.random.SeedSequence().generate_state(1)[0])
-    return env_seeds(int(seed), 1)
+    return int(seed)

@@ -79,11 +79,10 @@ class ChemotaxisConfig:
 
 def env_seeds(seed: int, n_envs: int) -> torch.Tensor:
     """Independent 63-bit seeds for ``n_envs`` environments derived from one seed."""
-    states = [
-        int(np.random.SeedSequence([int(seed), k]).generate_state(2, np.uint32).astype(np.uint64)
-            .dot([1, 1 << 32]) & ((1 << 63) - 1))
-        for k in range(n_envs)
-    ]
+    states = []
+    for k in range(n_envs):
+        low, high = np.random.SeedSequence([int(seed), k]).generate_state(2, np.uint32)
+        states.append((int(high) << 32 | int(low)) & ((1 << 63) - 1))
     return torch.tensor(states, dtype=torch.int64)
 
 
@@ -143,9 +142,15 @@ class ChemotaxisEnv:
 
     # -- Gymnasium-style API ----------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """Reset every environment; ``seed`` derives per-environment seeds (see ``env_seeds``)."""
+        """Reset every environment; ``seed`` derives per-environment seeds (see ``env_seeds``).
+
+        With a seed the engine's step and reset counters restart too, so that ``reset(seed=s)``
+        followed by the same actions reproduces the same trajectory bit for bit.
+        """
         if seed is not None:
             self.set_parameters(env_seeds(seed, self.n_envs))
+            self.engine.step.zero_()
+            self.engine.reset_count.zero_()
         self.engine.reset(None)
         self._previous.copy_(self._concentration())
         self.decision = 0
