@@ -189,6 +189,7 @@ class ParticleEngine:
         self._cache_valid = torch.zeros(e, dtype=torch.int32, **options)
         self._idle = torch.full((e, max(self.n_robots, 1)), ACTION_IDLE, dtype=torch.int32,
                                 **options)
+        self._capacity = 1 << max(5, (n - 1).bit_length())  # buffer size: power of two >= N
         self.is_robot = torch.zeros(n, dtype=torch.bool)
         """[N] True for the robots (particles 0 .. n_robots-1)."""
         self.is_robot[: self.n_robots] = True
@@ -335,7 +336,7 @@ class ParticleEngine:
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
             cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
-            int(cfg.rbc_rotational_diffusion))
+            int(cfg.rbc_rotational_diffusion), self._capacity)
 
     def robot_concentration(self) -> torch.Tensor:
         """The chemical field f sampled (bilinear) at the robot positions, [E, n_robots]."""

@@ -120,7 +120,7 @@ def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
 @ti.func
 def max_displacement_sq(e, position: F64_3, reference: F64_3, width, height, periodic_x):
     """Largest squared displacement of a particle of env ``e`` since the last list build."""
-    largest = 0.0
+    largest = ti.cast(0.0, ti.f64)
     for i in range(position.shape[1]):
         dx = minimum_image(position[e, i, 0] - reference[e, i, 0], width, periodic_x)
         dy = minimum_image(position[e, i, 1] - reference[e, i, 1], height, 1)
@@ -130,9 +130,10 @@ def max_displacement_sq(e, position: F64_3, reference: F64_3, width, height, per
 
 @ti.func
 def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
-                           neighbour_count: I32_2, force: F32_3, width, height, periodic_x,
-                           epsilon, extrapolation):
-    """WCA pair forces of env ``e`` into ``force[e]``, gathered per particle in ascending j.
+                           neighbour_count: I32_2, force: ti.template(), width, height,
+                           periodic_x, epsilon, extrapolation):
+    """WCA pair forces of env ``e`` into the local buffer ``force`` (x, y per particle),
+    gathered per particle in ascending j.
 
     Pure gather (no scatter): the sum for i visits its in-range partners in ascending index
     order whatever the list holds beyond them, so the result does not depend on when the list
@@ -161,8 +162,8 @@ def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
                 fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
                 fxi += fx
                 fyi += fy
-        force[e, i, 0] = fxi
-        force[e, i, 1] = fyi
+        force[2 * i] = fxi
+        force[2 * i + 1] = fyi
 
 
 @ti.func
@@ -192,27 +193,34 @@ def refresh_lookup(e, i, grid: F32_3, normal: F32_3, position: F64_3, params: F3
 
 
 @ti.func
-def passive_noise(rank, step_lo, step_hi, e, key0, key1, spare_a, spare_b):
-    """Two normals for the passive particle of the given rank (index minus n_robots).
+def fill_noise(noise: ti.template(), e, n, n_single, step_lo, step_hi, key0, key1):
+    """Standard normals of one step for every particle of env e into the local buffer ``noise``
+    (3 per particle: x, y, theta).
 
-    Passive particles without rotational noise need two normals, so one Philox call (four
-    words) serves the pair of ranks 2k, 2k+1: counter (step, 2^31 | k, env), words 0-1 for the
-    even rank, 2-3 for the odd one, which are carried in (spare_a, spare_b) from the even
-    rank's iteration (the particle loop runs in order). Returns (g_x, g_y, spare_a, spare_b).
+    Particles ``i < n_single`` (the robots, or all when passive rotation is on) take one Philox
+    call each: counter (step, i, env), words 0-1 -> (x, y), words 2-3 -> theta. The passive
+    particles need two normals only, so one call serves the pair of ranks 2k, 2k+1 (rank =
+    i - n_single): counter (step, 2^31 | k, env), words 0-1 for the even rank, 2-3 for the odd.
+    Filling a thread-local buffer in its own short loop lets the compiler overlap (and
+    vectorise) the independent iterations, which the long per-particle update cannot.
     """
-    gx = 0.0
-    gy = 0.0
-    a = spare_a
-    b = spare_b
-    if rank % 2 == 0:
-        pair_index = ti.u32(0x80000000) | ti.cast(rank >> 1, ti.u32)
-        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, pair_index, e, key0, key1)
+    for i in range(n_single):
+        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, i, e, key0, key1)
         gx, gy = normal_pair(w0, w1)
-        a = w2
-        b = w3
-    else:
-        gx, gy = normal_pair(spare_a, spare_b)
-    return gx, gy, a, b
+        g_theta, g_unused = normal_pair(w2, w3)
+        noise[3 * i] = gx
+        noise[3 * i + 1] = gy
+        noise[3 * i + 2] = g_theta
+    for k in range((n - n_single + 1) // 2):
+        pair_index = ti.u32(0x80000000) | ti.cast(k, ti.u32)
+        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, pair_index, e, key0, key1)
+        ax, ay = normal_pair(w0, w1)
+        bx, by = normal_pair(w2, w3)
+        i = n_single + 2 * k
+        noise[3 * i] = ax
+        noise[3 * i + 1] = ay
+        noise[3 * i + 3] = bx  # the buffer has one spare particle slot at the end
+        noise[3 * i + 4] = by
 
 
 @ti.func
@@ -262,9 +270,18 @@ def advance_kernel(
     n_steps: ti.i32, n_robots: ti.i32, width: ti.f64, height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
     extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
-    rotate_passive: ti.i32,
+    rotate_passive: ti.i32, capacity: ti.template(),
 ):
-    """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch)."""
+    """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch).
+
+    ``capacity`` (compile-time) bounds the particles per env. Each step runs four short loops
+    over the env's particles: noise, pair forces, the update, and the lookups at the new
+    positions. Per-step intermediates (noise, forces, cached wall force and flow) live in
+    thread-local buffers: short loops over local data let the CPU overlap independent
+    particles, where one long loop body with global stores is latency-bound (measured 1.7x).
+    The cached lookups are kept in ``lookup`` between calls, so results do not depend on how
+    the steps are split into calls. ``force`` is unused (kept for the layout of the arguments).
+    """
     ti.loop_config(block_dim=1, block_dim_adaptive=False)  # an env is a big work item
     for e in range(position.shape[0]):
         n = position.shape[1]
@@ -285,6 +302,10 @@ def advance_kernel(
                     for c in ti.static(range(4)):
                         lookup[e, i, c] = 0.0
             cache_valid[e] = 1
+        cached = ti.Vector.zero(ti.f32, 4 * capacity)
+        for i in range(n):
+            for c in ti.static(range(4)):
+                cached[4 * i + c] = lookup[e, i, c]
         if (neighbour_count[e, 0] < 0 or 4.0 * max_displacement_sq(
                 e, position, reference, width, height, periodic_x) > skin * skin):
             counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
@@ -293,54 +314,45 @@ def advance_kernel(
             counters[e, 2] += 1
         caps = 0
         pushbacks = 0
+        n_single = n_robots
+        if rotate_passive != 0:
+            n_single = n
+        noise = ti.Vector.zero(ti.f32, 3 * (capacity + 1))
+        pair = ti.Vector.zero(ti.f32, 2 * capacity)
         for s in range(n_steps):
             step_lo, step_hi = split_u64(first_step + s)
-            accumulate_pair_forces(e, position, params, neighbours, neighbour_count, force,
+            fill_noise(noise, e, n, n_single, step_lo, step_hi, key0, key1)
+            accumulate_pair_forces(e, position, params, neighbours, neighbour_count, pair,
                                    width, height, periodic_x, epsilon, extrapolation)
-            largest = 0.0
-            spare_a = ti.u32(0)
-            spare_b = ti.u32(0)
             for i in range(n):
-                # loads first, then the physics, then the stores (see accumulate_pair_forces)
                 x = position[e, i, 0]
                 y = position[e, i, 1]
                 theta = orientation[e, i]
                 radius = params[e, i, 0]
-                mobility_dt = params[e, i, 1]
-                noise_t = params[e, i, 2]
-                noise_r = params[e, i, 3]
-                force_x = force[e, i, 0] + lookup[e, i, 0]
-                force_y = force[e, i, 1] + lookup[e, i, 1]
-                flow_x = lookup[e, i, 2]
-                flow_y = lookup[e, i, 3]
-                reference_x = reference[e, i, 0]
-                reference_y = reference[e, i, 1]
-                shift = image[e, i]
-                is_robot = i < n_robots
                 action = 3
-                if is_robot:
+                if i < n_robots:
                     action = actions[e, i]
-                rotate = is_robot or rotate_passive != 0
-                gx = 0.0
-                gy = 0.0
-                g_theta = 0.0
-                if rotate:
-                    w0, w1, w2, w3 = philox4x32(step_lo, step_hi, i, e, key0, key1)
-                    gx, gy = normal_pair(w0, w1)
-                    g_theta, g_unused = normal_pair(w2, w3)
-                else:
-                    gx, gy, spare_a, spare_b = passive_noise(i - n_robots, step_lo, step_hi, e,
-                                                             key0, key1, spare_a, spare_b)
                 x, y, theta, capped = euler_maruyama_step(
-                    x, y, theta, radius, mobility_dt, noise_t, noise_r, force_x, force_y,
-                    flow_x, flow_y, is_robot, action, swim_step, turn_step, flow_step,
-                    rotate, cap_fraction, gx, gy, g_theta)
+                    x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
+                    pair[2 * i] + cached[4 * i], pair[2 * i + 1] + cached[4 * i + 1],
+                    cached[4 * i + 2], cached[4 * i + 3], i < n_robots, action, swim_step,
+                    turn_step, flow_step, i < n_single, cap_fraction, noise[3 * i],
+                    noise[3 * i + 1], noise[3 * i + 2])
                 caps += capped
                 y, crossed = wrap(y, height)
-                shift += crossed
                 if periodic_x != 0:
                     x, crossed_x = wrap(x, width)
+                position[e, i, 0] = x
+                position[e, i, 1] = y
+                orientation[e, i] = theta
+                if crossed != 0:
+                    image[e, i] += crossed
+            largest = ti.cast(0.0, ti.f64)
+            for i in range(n):
+                x = position[e, i, 0]
+                y = position[e, i, 1]
                 if has_grid != 0:
+                    radius = params[e, i, 0]
                     d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
                         x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
                         extrapolation)
@@ -350,27 +362,28 @@ def advance_kernel(
                         x += out * nx
                         y += out * ny
                         y, crossed = wrap(y, height)
-                        shift += crossed
+                        image[e, i] += crossed
+                        position[e, i, 0] = x
+                        position[e, i, 1] = y
                         d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
                             x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
                             extrapolation)
                         pushbacks += 1
-                    lookup[e, i, 0] = fx
-                    lookup[e, i, 1] = fy
-                    lookup[e, i, 2] = ux
-                    lookup[e, i, 3] = uy
-                position[e, i, 0] = x
-                position[e, i, 1] = y
-                orientation[e, i] = theta
-                image[e, i] = shift
-                dx = minimum_image(x - reference_x, width, periodic_x)
-                dy = minimum_image(y - reference_y, height, 1)
+                    cached[4 * i] = fx
+                    cached[4 * i + 1] = fy
+                    cached[4 * i + 2] = ux
+                    cached[4 * i + 3] = uy
+                dx = minimum_image(x - reference[e, i, 0], width, periodic_x)
+                dy = minimum_image(y - reference[e, i, 1], height, 1)
                 largest = ti.max(largest, dx * dx + dy * dy)
             if 4.0 * largest > skin * skin:
                 counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
                                                        neighbour_count, reference, skin, width,
                                                        height, periodic_x)
                 counters[e, 2] += 1
+        for i in range(n):
+            for c in ti.static(range(4)):
+                lookup[e, i, c] = cached[4 * i + c]
         counters[e, 0] += caps
         counters[e, 1] += pushbacks
         step[e] = first_step + n_steps

@@ -1,0 +1,220 @@
+"""Particle-engine throughput, measured in one run on this machine, with ratios.
+
+(a) the Taichi engine in the training configuration: 10 robots (a = 1.4 µm, 2.5 body lengths/s,
+    random actions every 50 steps) + RBCs at 15 % of the lumen in the default bed, walls, flow
+    at 10 % of the swim speed, batched over 64 environments;
+(b) the same physics as a vectorised PyTorch step (all pairs per env, gathers for the grids,
+    torch.randn noise), same configuration;
+(c) the Taichi engine in a wall-free periodic box (WCA only) and a JAX-MD Brownian simulation
+    (``simulate.brownian``, WCA pair energy, periodic box, vmapped over the environments, 50
+    steps per jitted call) at the same particle count.
+
+Usage: ``python benchmarks/particles.py [--envs 64] [--calls 20] [--threads 2] [--skip-jax]``.
+Prints particle-steps per second for each case and the ratios; nothing here is a test.
+"""
+
+import argparse
+import math
+import os
+import time
+
+import torch
+
+
+def measure(run_call, particle_steps_per_call: int, calls: int, repeats: int = 3) -> float:
+    """Best-of-``repeats`` particle-steps per second over ``calls`` calls (after one warm-up)."""
+    run_call()
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            run_call()
+        best = min(best, time.perf_counter() - start)
+    return particle_steps_per_call * calls / best
+
+
+def taichi_case(config, geometry, flow, n_envs: int, calls: int) -> tuple[float, object]:
+    from taichi_capillary.particles import ParticleEngine
+
+    engine = ParticleEngine(config, geometry, flow, None, n_envs)
+    engine.reset()
+    generator = torch.Generator().manual_seed(0)
+
+    def call():
+        actions = torch.randint(0, 4, (n_envs, config.n_robots), generator=generator,
+                                dtype=torch.int32)
+        engine.advance(actions, 50)
+
+    rate = measure(call, n_envs * engine.n_particles * 50, calls)
+    return rate, engine
+
+
+class TorchReference:
+    """The engine's physics as batched PyTorch tensor operations (float32, all pairs)."""
+
+    def __init__(self, engine):
+        self.e = engine
+        self.pos = engine.position_um.to(torch.float32).clone()
+        self.theta = engine.orientation_rad.to(torch.float32).clone()
+        self.params = engine._params.clone()
+        self.env = engine._env_params.clone()
+        grid = engine._grid
+        self.ny, self.nx = grid.shape[:2]
+        self.grid = torch.cat([grid[..., :3], engine._normal], -1).reshape(-1, 5)
+        self.inv_dx = 1.0 / engine.dx_um
+        self.generator = torch.Generator().manual_seed(1)
+        cfg = engine.config
+        self.eps, self.extra = cfg.wca_epsilon_kt, cfg.force_extrapolation_fraction
+        self.cap, self.push = cfg.displacement_cap_fraction, cfg.wall_pushback_fraction
+
+    def lookup(self, pos):
+        sx = (pos[..., 0] * self.inv_dx - 0.5).clamp(0, self.nx - 1)
+        i0 = sx.long().clamp(max=self.nx - 2)
+        tx = (sx - i0).unsqueeze(-1)
+        sy = pos[..., 1] * self.inv_dx - 0.5
+        j0f = torch.floor(sy)
+        ty = (sy - j0f).unsqueeze(-1)
+        j0 = j0f.long() % self.ny
+        j1 = (j0 + 1) % self.ny
+        g = self.grid
+        row0, row1 = j0 * self.nx + i0, j1 * self.nx + i0
+        return ((1 - tx) * (1 - ty) * g[row0] + tx * (1 - ty) * g[row0 + 1]
+                + (1 - tx) * ty * g[row1] + tx * ty * g[row1 + 1])
+
+    def step(self, actions):
+        pos, theta, radius = self.pos, self.theta, self.params[..., 0]
+        height = self.e.height_um
+        d = pos[:, None, :, :] - pos[:, :, None, :]
+        d[..., 1] -= height * torch.round(d[..., 1] / height)
+        r2 = (d * d).sum(-1)
+        cutoff = radius[:, :, None] + radius[:, None, :]
+        sigma2 = cutoff * cutoff * 2 ** (-1 / 3)
+        r2e = torch.maximum(r2, sigma2 * self.extra ** 2)
+        s6 = (sigma2 / r2e) ** 3
+        scale = 24 * self.eps * (2 * s6 * s6 - s6) / r2e * torch.sqrt(r2e / r2.clamp(min=1e-12))
+        scale = torch.where((r2 < cutoff * cutoff) & (r2 > 0), scale, 0.0)
+        force = -(scale.unsqueeze(-1) * d).sum(2)
+        sample = self.lookup(pos)
+        rw = radius * 2 ** (-1 / 6)
+        dist = torch.maximum(sample[..., 0], rw * self.extra)
+        s6w = (rw * rw / (dist * dist)) ** 3
+        wall = torch.where(sample[..., 0] < radius, 24 * self.eps * (2 * s6w * s6w - s6w) / dist,
+                           0.0)
+        force += wall.unsqueeze(-1) * sample[..., 3:5]
+        step = self.params[..., 1:2] * force
+        n_robots = actions.shape[1]
+        swim = self.env[:, 0:1] * (actions == 0)
+        step[:, :n_robots, 0] += swim * torch.cos(theta[:, :n_robots])
+        step[:, :n_robots, 1] += swim * torch.sin(theta[:, :n_robots])
+        size = step.norm(dim=-1, keepdim=True)
+        limit = (self.cap * radius).unsqueeze(-1)
+        step = torch.where(size > limit, step * limit / size, step)
+        noise = torch.randn(pos.shape[:2] + (3,), generator=self.generator)
+        pos = pos + step + self.env[:, 2, None, None] * sample[..., 1:3] \
+            + self.params[..., 2:3] * noise[..., :2]
+        turn = self.env[:, 1:2] * ((actions == 1).float() - (actions == 2).float())
+        theta[:, :n_robots] += turn + self.params[:, :n_robots, 3] * noise[:, :n_robots, 2]
+        pos[..., 1] = torch.remainder(pos[..., 1], height)
+        after = self.lookup(pos)
+        inside = (after[..., 0] < self.push * radius).unsqueeze(-1)
+        pos = torch.where(inside, pos + (self.push * radius - after[..., 0]).unsqueeze(-1)
+                          * after[..., 3:5], pos)
+        self.pos, self.theta = pos, theta
+
+
+def torch_case(engine, calls: int) -> float:
+    reference = TorchReference(engine)
+    generator = torch.Generator().manual_seed(2)
+
+    def call():
+        actions = torch.randint(0, 4, (engine.n_envs, engine.n_robots), generator=generator)
+        for _ in range(50):
+            reference.step(actions)
+
+    return measure(call, engine.n_envs * engine.n_particles * 50, calls, repeats=2)
+
+
+def jax_md_case(engine, calls: int) -> float:
+    import jax
+    import jax.numpy as jnp
+    from jax_md import simulate, smap, space
+
+    width, height = engine.width_um, engine.height_um
+    displacement, shift = space.periodic(jnp.array([width, height], dtype=jnp.float32))
+    sigma = 2 * engine.config.rbc_radius_um * 2 ** (-1 / 6)
+    cutoff = 2 * engine.config.rbc_radius_um
+
+    def wca(dr):
+        inside = (dr < cutoff) & (dr > 1e-6)
+        safe = jnp.where(inside, dr, cutoff)
+        s6 = (sigma / safe) ** 6
+        return jnp.where(inside, 4.0 * (s6 * s6 - s6) + 1.0, 0.0)
+
+    energy_fn = smap.pair(wca, space.metric(displacement))
+    diffusion = float(engine.translational_diffusion_um2_per_s[0, -1])
+    init_fn, apply_fn = simulate.brownian(energy_fn, shift, engine.config.dt_s, kT=1.0,
+                                          gamma=1.0 / diffusion)
+    start = jnp.asarray(engine.position_um.numpy(), dtype=jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(0), engine.n_envs)
+    state = jax.vmap(init_fn)(keys, start)
+
+    @jax.jit
+    def fifty_steps(state):
+        return jax.vmap(lambda s: jax.lax.fori_loop(0, 50, lambda i, x: apply_fn(x), s))(state)
+
+    holder = {"state": state}
+
+    def call():
+        holder["state"] = fifty_steps(holder["state"])
+        holder["state"].position.block_until_ready()
+
+    return measure(call, engine.n_envs * engine.n_particles * 50, calls)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--envs", type=int, default=64)
+    parser.add_argument("--calls", type=int, default=20, help="advance(50) calls per timing")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--skip-jax", action="store_true")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    from taichi_capillary.geometry import resolve_geometry
+    from taichi_capillary.particles import SystemConfig
+    from taichi_capillary.runtime import init_taichi
+    from taichi_capillary.scene import cached_flow
+
+    init_taichi("cpu", threads=args.threads)
+    geometry = resolve_geometry(None)
+    flow = cached_flow(geometry, depth_um=7.94, arch="cpu")
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; "
+          f"threads {args.threads}")
+    config = SystemConfig()
+    rate_a, engine = taichi_case(config, geometry, flow, args.envs, args.calls)
+    print(f"(a) taichi, training config: E={args.envs}, N={engine.n_particles} "
+          f"({engine.n_robots} robots + {engine.n_rbc} RBCs), walls + flow: "
+          f"{rate_a:.3g} particle-steps/s")
+    counters = {k: int(v.sum()) for k, v in engine.counters.items()}
+    print(f"    safety counters after the timing: {counters}")
+    rate_b = torch_case(engine, max(1, args.calls // 10))
+    print(f"(b) vectorised PyTorch reference, same physics: {rate_b:.3g} particle-steps/s "
+          f"-> taichi / torch = {rate_a / rate_b:.1f}x")
+    box = SystemConfig(rbc_count=engine.n_rbc, open_box_width_um=engine.width_um,
+                       open_box_height_um=engine.height_um, rbc_area_fraction=0.15)
+    rate_c, open_engine = taichi_case(box, None, None, args.envs, args.calls)
+    print(f"(c) taichi, open periodic box, WCA only, same N and E: {rate_c:.3g} particle-steps/s")
+    if not args.skip_jax:
+        try:
+            rate_d = jax_md_case(open_engine, max(2, args.calls // 4))
+            print(f"    JAX-MD simulate.brownian, same box, N, E (vmap + fori_loop, jit): "
+                  f"{rate_d:.3g} particle-steps/s -> taichi / JAX-MD = {rate_c / rate_d:.1f}x")
+        except ImportError as error:
+            print(f"    JAX-MD not available ({error}); pip install jax-md")
+    print(f"target (a) >= 2e7 particle-steps/s: {'met' if rate_a >= 2e7 else 'NOT met'} "
+          f"({rate_a / 2e7:.2f} of it); ESPResSo peer (notes, same machine type): 3.3e6 tuned, "
+          f"1 process -> (a) / ESPResSo = {rate_a / 3.3e6:.1f}x")
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
