@@ -169,3 +169,28 @@ def test_empty_mask_is_rejected_with_a_hint():
 
     with pytest.raises(ValueError, match="no fluid"):
         build_topology(np.zeros((4, 4)))
+
+
+_THREAD_SCRIPT = """
+import hashlib, sys
+import numpy as np
+from taichi_capillary.runtime import init_taichi
+init_taichi("cpu", threads=int(sys.argv[1]))
+import lbm
+rng = np.random.default_rng(3)
+mask = (rng.random((48, 40)) > 0.25).astype(np.uint8)
+result = lbm.solve_steady(mask, lbm.SolverConfig(depth_lu=20.0, tolerance=0.0, max_steps=300))
+print(hashlib.sha256(result.velocity.tobytes() + result.flux_per_row.tobytes()).hexdigest())
+"""
+
+
+def test_solve_is_bit_identical_for_one_and_two_threads():
+    import subprocess
+    import sys
+
+    digests = []
+    for threads in ("1", "2"):
+        completed = subprocess.run([sys.executable, "-c", _THREAD_SCRIPT, threads],
+                                   capture_output=True, text=True, timeout=300, check=True)
+        digests.append(completed.stdout.strip().splitlines()[-1])
+    assert digests[0] == digests[1]
