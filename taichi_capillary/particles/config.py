@@ -69,9 +69,10 @@ class SystemConfig:
     (or inside it) is moved back out along the wall normal to that distance; counted."""
     wall_normal_smoothing_px: float = 1.0
     """Gaussian smoothing (pixels) of the signed distance before its gradient gives the normal."""
-    neighbour_skin_um: float = 1.0
+    neighbour_skin_um: float = 2.0
     """Verlet-list skin in µm: lists hold pairs within cutoff + skin and are rebuilt when some
-    particle has moved more than skin/2 since the last build."""
+    particle has moved more than skin/2 since the last build (2 µm measured fastest for the
+    training system: fewer rebuilds outweigh the longer lists)."""
     neighbour_capacity: int = 32
     """Verlet-list slots per particle; a particle that overflows falls back to all pairs
     (correct, slower; counted)."""

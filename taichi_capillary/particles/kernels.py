@@ -86,34 +86,43 @@ def wrap(value, period):
 @ti.func
 def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
                          neighbour_count: I32_2, reference: F64_3, skin, width, height,
-                         periodic_x):
+                         periodic_x, counts: ti.template()):
     """Verlet list of environment ``e``: for each i, every j != i within a_i + a_j + skin, in
     ascending j.
 
-    Returns the number of particles whose list overflowed (their count exceeds the capacity;
-    the pair loop then scans all j for them).
+    Each pair is tested once (j > i) and entered in both lists; with i ascending outside and j
+    ascending inside, every list comes out sorted. ``counts`` is a thread-local buffer of at
+    least N entries. Returns the number of particles whose list overflowed (their count exceeds
+    the capacity; the pair loop then scans all j for them).
     """
     n = position.shape[1]
     capacity = neighbours.shape[2]
-    overflows = 0
+    for i in range(n):
+        counts[i] = 0
     for i in range(n):
         xi = position[e, i, 0]
         yi = position[e, i, 1]
         ai = params[e, i, 0] + skin
-        count = 0
-        for j in range(n):
+        for j in range(i + 1, n):
             dx = minimum_image(position[e, j, 0] - xi, width, periodic_x)
             dy = minimum_image(position[e, j, 1] - yi, height, 1)
             reach = ai + params[e, j, 0]
-            if j != i and dx * dx + dy * dy < reach * reach:
-                if count < capacity:
-                    neighbours[e, i, count] = j
-                count += 1
-        neighbour_count[e, i] = count
-        if count > capacity:
+            if dx * dx + dy * dy < reach * reach:
+                slot_i = counts[i]
+                slot_j = counts[j]
+                if slot_i < capacity:
+                    neighbours[e, i, slot_i] = j
+                if slot_j < capacity:
+                    neighbours[e, j, slot_j] = i
+                counts[i] = slot_i + 1
+                counts[j] = slot_j + 1
+    overflows = 0
+    for i in range(n):
+        neighbour_count[e, i] = counts[i]
+        if counts[i] > capacity:
             overflows += 1
-        reference[e, i, 0] = xi
-        reference[e, i, 1] = yi
+        reference[e, i, 0] = position[e, i, 0]
+        reference[e, i, 1] = position[e, i, 1]
     return overflows
 
 
@@ -303,6 +312,7 @@ def advance_kernel(
                         lookup[e, i, c] = 0.0
             cache_valid[e] = 1
         cached = ti.Vector.zero(ti.f32, 4 * capacity)
+        counts = ti.Vector.zero(ti.i32, capacity)
         for i in range(n):
             for c in ti.static(range(4)):
                 cached[4 * i + c] = lookup[e, i, c]
@@ -310,7 +320,7 @@ def advance_kernel(
                 e, position, reference, width, height, periodic_x) > skin * skin):
             counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
                                                    neighbour_count, reference, skin, width,
-                                                   height, periodic_x)
+                                                   height, periodic_x, counts)
             counters[e, 2] += 1
         caps = 0
         pushbacks = 0
@@ -379,7 +389,7 @@ def advance_kernel(
             if 4.0 * largest > skin * skin:
                 counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
                                                        neighbour_count, reference, skin, width,
-                                                       height, periodic_x)
+                                                       height, periodic_x, counts)
                 counters[e, 2] += 1
         for i in range(n):
             for c in ti.static(range(4)):
