@@ -14,6 +14,15 @@ time is excluded. Its velocity getter reads the stored post-collision population
 the full force, so the comparison subtracts g once (checked by the field agreement printed).
 
 Usage: python benchmarks/lbm_throughput.py [--precision f64] [--threads 2] [--steps 1000]
+
+Measured 2026-12-14 on the 2-vCPU development VM (Xeon @ 2.6 GHz, shared with other jobs:
+load average 2.5-4.2, so single timings are noisy), default bed 504 x 464, 38280 fluid cells:
+
+    f64: ours 31.1 M fluid-cell updates/s, lbmpy 7.9 M/s: 3.95x; steady state (4900 vs 5000
+         steps) 5.5 s vs 39.2 s: 7.2x; copy bandwidth 21.4 GB/s, memory-bound fraction
+         25.5 % (ours) and 32.3 % (lbmpy); steady fields agree to 2.5e-5.
+    f32: ours 29.8 M/s, lbmpy 10.5 M/s: 2.84x; steady state 4.2 s vs 15.8 s: 3.8x; copy
+         bandwidth 26.2 GB/s, memory-bound fraction 11.8 % and 17.6 %.
 """
 
 from __future__ import annotations
