@@ -55,40 +55,58 @@ def moments(f, force_x, force_y, friction, real: ti.template()):
     momentum_x = (f[1] + f[5] + f[8]) - (f[3] + f[6] + f[7])
     momentum_y = (f[2] + f[5] + f[6]) - (f[4] + f[7] + f[8])
     rho = 1 + delta_rho
-    scale = rho * (1 + friction / 2)
-    ux = (momentum_x + force_x / 2) / scale
-    uy = (momentum_y + force_y / 2) / scale
+    inverse = 1 / (rho * (1 + friction / 2))
+    ux = (momentum_x + force_x / 2) * inverse
+    uy = (momentum_y + force_y / 2) * inverse
     total_x = force_x - friction * rho * ux
     total_y = force_y - friction * rho * uy
     return delta_rho, rho, ux, uy, total_x, total_y
 
 
 @ti.func
+def project(cx: ti.template(), cy: ti.template(), x, y):
+    """(cx, cy) . (x, y) for a lattice direction, with zero components dropped at compile time."""
+    result = x * 0
+    if ti.static(cx != 0 and cy != 0):
+        result = cx * x + cy * y
+    elif ti.static(cx != 0):
+        result = cx * x
+    else:
+        result = cy * y
+    return result
+
+
+@ti.func
 def collide(f, delta_rho, rho, ux, uy, total_x, total_y, omega_plus, omega_minus,
             real: ti.template()):
-    """TRT collision with the Guo source on shifted populations; returns the post-collision set."""
+    """TRT collision with the Guo source on shifted populations; returns the post-collision set.
+
+    With f+- = (f_q +- f_qbar)/2 and keep+- = 1 - omega+-/2, a pair changes by
+    dP = keep+ S+ - omega+ (f+ - eq+) and dM = keep- S- - omega- (f- - eq-), where
+    eq+ = w (drho + rho (4.5 cu^2 - 1.5 u^2)), eq- = 3 w rho cu, S+ = w (9 cu cF - 3 u.F) and
+    S- = 3 w cF. The terms shared by all directions are gathered once per cell.
+    """
     out = ti.Vector.zero(real, 9)
-    u_squared = ux * ux + uy * uy
-    u_dot_force = ux * total_x + uy * total_y
     keep_plus = 1 - omega_plus / 2
     keep_minus = 1 - omega_minus / 2
-    w0 = weight(0, real)
-    equilibrium_rest = w0 * (delta_rho - rho * 1.5 * u_squared)
-    source_rest = -3 * w0 * u_dot_force
-    out[0] = f[0] - omega_plus * (f[0] - equilibrium_rest) + keep_plus * source_rest
+    half_omega_plus = omega_plus / 2
+    half_omega_minus = omega_minus / 2
+    # omega+ (drho - 1.5 rho u^2) - 3 keep+ u.F: the direction-independent part of dP / w
+    shared = (omega_plus * (delta_rho - 1.5 * rho * (ux * ux + uy * uy))
+              - 3 * keep_plus * (ux * total_x + uy * total_y))
+    force_factor = 9 * keep_plus
+    inertia_factor = 4.5 * omega_plus * rho
+    odd_velocity_factor = omega_minus * rho
+    out[0] = f[0] - omega_plus * f[0] + weight(0, real) * shared
     for q in ti.static(PAIRS):
         o = ti.static(OPPOSITE[q])
         w = weight(q, real)
-        cu = ti.static(VELOCITY_X[q]) * ux + ti.static(VELOCITY_Y[q]) * uy
-        cf = ti.static(VELOCITY_X[q]) * total_x + ti.static(VELOCITY_Y[q]) * total_y
-        equilibrium_plus = w * (delta_rho + rho * (4.5 * cu * cu - 1.5 * u_squared))
-        equilibrium_minus = w * rho * 3 * cu
-        source_plus = w * (9 * cu * cf - 3 * u_dot_force)
-        source_minus = w * 3 * cf
-        f_plus = (f[q] + f[o]) / 2
-        f_minus = (f[q] - f[o]) / 2
-        change_plus = keep_plus * source_plus - omega_plus * (f_plus - equilibrium_plus)
-        change_minus = keep_minus * source_minus - omega_minus * (f_minus - equilibrium_minus)
+        cu = project(ti.static(VELOCITY_X[q]), ti.static(VELOCITY_Y[q]), ux, uy)
+        cf = project(ti.static(VELOCITY_X[q]), ti.static(VELOCITY_Y[q]), total_x, total_y)
+        change_plus = (w * (cu * (force_factor * cf + inertia_factor * cu) + shared)
+                       - half_omega_plus * (f[q] + f[o]))
+        change_minus = (3 * w * (keep_minus * cf + odd_velocity_factor * cu)
+                        - half_omega_minus * (f[q] - f[o]))
         out[q] = f[q] + change_plus + change_minus
         out[o] = f[o] + change_plus - change_minus
     return out
