@@ -23,6 +23,12 @@ load average 2.5-4.2, so single timings are noisy), default bed 504 x 464, 38280
          25.5 % (ours) and 32.3 % (lbmpy); steady fields agree to 2.5e-5.
     f32: ours 29.8 M/s, lbmpy 10.5 M/s: 2.84x; steady state 4.2 s vs 15.8 s: 3.8x; copy
          bandwidth 26.2 GB/s, memory-bound fraction 11.8 % and 17.6 %.
+    f64, after the kernel's per-cell terms were shared (load 2.8): ours 31.6 M/s, lbmpy
+         5.1 M/s: 6.2x; steady state 6.2 s vs 41.8 s: 6.8x; 25.1 GB/s; 22.2 % and 17.8 %.
+
+lbmpy's rate varied between runs (5.1-10.5 M/s) with the other jobs on the machine; ours was
+steadier (29.8-31.6 M/s). Our kernel is compute-bound (a gather-only pass runs at ~90 M/s on
+one thread), which is why its memory-bound fraction is low.
 """
 
 from __future__ import annotations
