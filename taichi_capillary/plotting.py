@@ -17,6 +17,32 @@ def _pyplot():
     return plt
 
 
+def plot_flow_speed(flow, path: str | Path, title: str = "",
+                    sources_um: tuple = ((119.0, 175.0),)) -> Path:
+    """Draw the normalised speed |u| / mean over the fluid (walls grey), with the sources."""
+    plt = _pyplot()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mask = np.asarray(flow.mask) > 0
+    speed = np.where(mask, np.linalg.norm(flow.velocity, axis=-1), np.nan)
+    height, width = mask.shape[0] * flow.dx_um, mask.shape[1] * flow.dx_um
+    fig, ax = plt.subplots(figsize=(6.0, 5.2))
+    ax.set_facecolor("0.3")
+    image = ax.imshow(speed, origin="lower", extent=(0, width, 0, height), cmap="viridis",
+                      interpolation="nearest")
+    for x, y in sources_um:
+        ax.plot(x, y, marker="*", color="gold", markersize=12, markeredgecolor="k")
+    fig.colorbar(image, ax=ax, shrink=0.85, label="speed / mean fluid speed")
+    ax.set_xlabel("x (µm)")
+    ax.set_ylabel("y (µm)")
+    ax.set_title(f"{title} steady flow: peak/mean {np.nanmax(speed) / np.nanmean(speed):.2f}"
+                 .strip())
+    fig.tight_layout()
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
 def plot_deployment(folder: str | Path) -> list[Path]:
     """Draw ``trajectories.png`` and ``distance.png`` into ``folder`` from its deploy.h5."""
     folder = Path(folder)

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from taichi_capillary.deployment.runner import DeployConfig
     from taichi_capillary.deployment.service import deploy_groups, run_checkpoints
     from taichi_capillary.io import to_json
-    from taichi_capillary.plotting import plot_deployment
+    from taichi_capillary.plotting import plot_deployment, plot_flow_speed
     from taichi_capillary.runtime import init_taichi, torch_device
     from taichi_capillary.scene import SceneConfig, build_scene
     from taichi_capillary.training import TrainConfig, Trainer
@@ -65,7 +65,10 @@ def run(args: argparse.Namespace) -> int:
     scene = build_scene(SceneConfig(), arch=args.arch, progress=progress)
     speed = np.linalg.norm(scene.flow.velocity, axis=-1)[scene.geometry.mask > 0]
     print(f"      {scene.geometry.nx}x{scene.geometry.ny} px, fluid fraction "
-          f"{scene.geometry.fluid_fraction:.3f}, peak/mean speed {speed.max() / speed.mean():.2f}")
+          f"{scene.geometry.fluid_fraction:.3f}, peak/mean speed {speed.max() / speed.mean():.2f}"
+          f", flow {'converged' if scene.flow.converged else 'NOT converged'} after "
+          f"{scene.flow.steps} LB steps")
+    print(f"      wrote {plot_flow_speed(scene.flow, out / 'flow_speed.png', 'default bed')}")
 
     print(f"[2/4] training {args.population} members for {args.episodes} episodes "
           f"(a = 1.4 um, 2.5 body lengths/s)")

@@ -56,6 +56,8 @@ def register(subparsers) -> None:
     parser.add_argument("--threads", type=int, default=None, help="CPU threads for Taichi")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--out", type=Path, required=True, help="output HDF5 file (flow.h5)")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="also draw the speed field (normalised to mean 1) into this PNG")
     parser.set_defaults(func=run_solve)
 
 
@@ -87,4 +89,8 @@ def run_solve(args: argparse.Namespace) -> int:
           f"peak/mean speed {flow.peak_to_mean:.3f}, mean speed {flow.mean_speed_lu:.3e} lu, "
           f"row-flux spread {spread:.1e}")
     print(f"wrote {args.out}")
+    if args.plot is not None:
+        from taichi_capillary.plotting import plot_flow_speed
+
+        print(f"wrote {plot_flow_speed(flow, args.plot, title=geometry.name)}")
     return 0
