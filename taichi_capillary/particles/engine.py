@@ -37,6 +37,10 @@ ACTION_ROTATE_CCW = 1
 ACTION_ROTATE_CW = 2
 ACTION_IDLE = 3
 
+MAX_PARTICLES_PER_ENV = 512
+"""Upper bound of N per environment (the kernels keep per-step data in thread-local buffers,
+whose compile time grows with their size: about 10 s at 256)."""
+
 COUNTER_NAMES = ("displacement_caps", "wall_pushbacks", "neighbour_list_builds",
                  "neighbour_list_overflows")
 
@@ -189,7 +193,11 @@ class ParticleEngine:
         self._cache_valid = torch.zeros(e, dtype=torch.int32, **options)
         self._idle = torch.full((e, max(self.n_robots, 1)), ACTION_IDLE, dtype=torch.int32,
                                 **options)
-        self._capacity = 1 << max(5, (n - 1).bit_length())  # buffer size: power of two >= N
+        if n > MAX_PARTICLES_PER_ENV:
+            raise ValueError(
+                f"{n} particles per environment is more than the engine's thread-local buffers "
+                f"hold ({MAX_PARTICLES_PER_ENV}); use fewer RBCs or robots per env, or more envs")
+        self._capacity = 32 * ((n + 31) // 32)  # compile-time buffer size (kernel variant)
         self.is_robot = torch.zeros(n, dtype=torch.bool)
         """[N] True for the robots (particles 0 .. n_robots-1)."""
         self.is_robot[: self.n_robots] = True
