@@ -183,6 +183,21 @@ def test_split_advances_are_bit_identical_to_one_advance(taichi_cpu):
         assert torch.equal(getattr(engines[0], name), getattr(engines[1], name)), name
 
 
+def test_restored_state_dict_continues_bit_for_bit(taichi_cpu):
+    engine = _crowded_engine(taichi_cpu)
+    actions = torch.tensor([[0, 0, 1], [0, 2, 0], [0, 0, 0]], dtype=torch.int32)
+    engine.advance(actions, 30)
+    saved = engine.state_dict()
+    engine.advance(actions, 70)
+    expected = engine.position_um.clone()
+    other = _crowded_engine(taichi_cpu)
+    other.advance(actions, 5)  # some unrelated history, then the restore
+    other.load_state_dict(saved)
+    other.advance(actions, 70)
+    assert torch.equal(other.position_um, expected)
+    assert torch.equal(other.step, engine.step)
+
+
 def test_env_result_does_not_depend_on_batch_size_and_seeds_matter(taichi_cpu):
     geometry, flow = _channel()
     config = SystemConfig(n_robots=2, rbc_count=6)
