@@ -73,6 +73,7 @@ class ParticleEngine:
             raise ValueError(f"device {device!r} does not match Taichi's arch {arch!r}; the state "
                              f"is shared zero-copy, so create the engine with device={arch!r}")
         self.config = config
+        self._block = 1 if arch == "cpu" else 32  # envs per thread block (see advance_kernel)
         self.n_envs = int(n_envs)
         self.device = torch.device(device)
         self._setup_domain(geometry, flow)
@@ -296,7 +297,7 @@ class ParticleEngine:
             self._neighbour_count, self._cache_valid, self.n_robots, self.width_um, self.height_um,
             1.0 / self.dx_um, self.periodic_x, self.has_walls,
             cfg.robot_start_y_min_fraction * self.height_um,
-            cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts)
+            cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts, self._block)
         failed = int((self._failures * mask).sum())
         if failed:
             raise ValueError(
@@ -344,7 +345,7 @@ class ParticleEngine:
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
             cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
-            int(cfg.rbc_rotational_diffusion), self._capacity)
+            int(cfg.rbc_rotational_diffusion), self._capacity, self._block)
 
     def robot_concentration(self) -> torch.Tensor:
         """The chemical field f sampled (bilinear) at the robot positions, [E, n_robots]."""

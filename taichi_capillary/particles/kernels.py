@@ -1,16 +1,20 @@
-"""Taichi kernels of the particle engine: thin env-parallel loops over the per-particle physics.
+"""Taichi kernels of the particle engine: env-parallel loops over the per-particle physics.
 
-Layout (chosen by measurement, see ``benchmarks/particles.py``): the outermost loop runs over
-environments in parallel and each environment's thread integrates all of its particles for all
-``n_steps`` in order. One launch per ``advance``; no atomics; the work of an environment never
-depends on the thread that runs it, so results are bit-identical for any thread count.
+Layout (chosen by measurement, see ``benchmarks/particles.py`` and the notes' particle-parallel
+numbers): the outermost loop runs over environments in parallel and each environment's thread
+integrates all of its particles for all ``n_steps`` in order. One launch per ``advance`` (a
+per-step launch costs 0.1-0.2 ms here, a fifth of a 64-env step); no atomics; the work of an
+environment never depends on the thread that runs it, so results are bit-identical for any
+thread count. With thousands of environments the same layout fills a GPU.
 
-Per step and environment: (A) WCA pair forces gathered from a Verlet list (all j != i within
-cutoff + skin, ascending j, so the summation order depends only on which pairs are in range, not
-on when the list was built); (B) per particle: wall WCA
-from the cached signed distance, swim force / turning from the action, displacement cap, flow
-advection, Philox noise, periodic wrap with an image counter for the unwrapped y, then one fused
-lookup (signed distance + flow) at the new position, with the wall push-back when needed.
+Per step and environment, four short loops: (1) Philox noise into a thread-local buffer;
+(2) WCA pair forces gathered from a Verlet list (all j != i within cutoff + skin, ascending j,
+so the summation order depends only on which pairs are in range, not on when the list was
+built); (3) the update: pair + cached wall force, swim force / turning from the action,
+displacement cap, flow advection, noise, periodic wrap with an image counter for the unwrapped
+y; (4) one fused lookup (signed distance, normal, flow) at the new positions, with the wall
+push-back when needed, cached for the next step. Short loops over thread-local buffers let the
+CPU overlap independent particles; one long loop body was latency-bound (1.8x slower).
 
 All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
 Positions and orientations are float64 (a float32 coordinate near 100 µm rounds every 0.6 nm
@@ -279,19 +283,20 @@ def advance_kernel(
     n_steps: ti.i32, n_robots: ti.i32, width: ti.f64, height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
     extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
-    rotate_passive: ti.i32, capacity: ti.template(),
+    rotate_passive: ti.i32, capacity: ti.template(), block: ti.template(),
 ):
     """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch).
 
-    ``capacity`` (compile-time) bounds the particles per env. Each step runs four short loops
-    over the env's particles: noise, pair forces, the update, and the lookups at the new
+    ``capacity`` (compile-time) bounds the particles per env; ``block`` is the number of envs
+    per thread block (1 on the CPU: an env is a big work item; 32 on a GPU). Each step runs four
+    short loops over the env's particles: noise, pair forces, the update, and the lookups at the new
     positions. Per-step intermediates (noise, forces, cached wall force and flow) live in
     thread-local buffers: short loops over local data let the CPU overlap independent
     particles, where one long loop body with global stores is latency-bound (measured 1.7x).
     The cached lookups are kept in ``lookup`` between calls, so results do not depend on how
     the steps are split into calls. ``force`` is unused (kept for the layout of the arguments).
     """
-    ti.loop_config(block_dim=1, block_dim_adaptive=False)  # an env is a big work item
+    ti.loop_config(block_dim=block, block_dim_adaptive=False)
     for e in range(position.shape[0]):
         n = position.shape[1]
         key0, key1 = split_u64(seed[e])
@@ -408,7 +413,7 @@ def place_kernel(
     neighbour_count: I32_2, cache_valid: I32_1, n_robots: ti.i32, width: ti.f64,
     height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f64, robot_y_max: ti.f64,
-    max_attempts: ti.i32,
+    max_attempts: ti.i32, block: ti.template(),
 ):
     """Overlap-free random placement (rejection sampling) of the selected environments.
 
@@ -418,7 +423,7 @@ def place_kernel(
     The draws are Philox words keyed by (seed, placement stream) with counter
     (attempt, reset count, particle, env). ``failures[e]`` counts particles that found no spot.
     """
-    ti.loop_config(block_dim=1, block_dim_adaptive=False)
+    ti.loop_config(block_dim=block, block_dim_adaptive=False)
     for e in range(position.shape[0]):
         if env_mask[e] != 0:
             n = position.shape[1]
