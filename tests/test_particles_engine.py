@@ -253,6 +253,15 @@ def test_robot_concentration_samples_the_field_bilinearly(taichi_cpu):
     np.testing.assert_allclose(values.numpy(), expected.numpy(), rtol=1e-5)
 
 
+def test_default_rbc_count_fills_fifteen_percent_of_the_lumen(taichi_cpu):
+    geometry, flow = _channel()
+    engine = ParticleEngine(SystemConfig(n_robots=1), geometry, flow, None, 1)
+    lumen = float(geometry.mask.sum()) * geometry.dx_um**2
+    assert engine.lumen_area_um2 == pytest.approx(lumen)
+    assert engine.n_rbc == round(0.15 * lumen / (np.pi * 1.5**2))
+    assert engine.n_rbc * np.pi * 1.5**2 / lumen == pytest.approx(0.15, abs=0.01)
+
+
 def test_bad_inputs_fail_with_messages_that_say_what_to_fix(taichi_cpu):
     geometry, flow = _channel()
     with pytest.raises(ValueError, match="does not match the geometry"):
