@@ -135,6 +135,7 @@ def summarise(per_env: list[dict[str, Any]], repeats: int) -> list[dict[str, Any
 def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployConfig,
                   scene: Scene, sources: dict[str, Any]) -> dict[str, Any]:
     """``summary.json`` and ``deploy.h5`` (atomic) for a set of deployed policies."""
+    out = Path(out)
     summary: dict[str, Any] = {
         "estimator": config.metrics.describe(),
         "config": to_dict(config),
