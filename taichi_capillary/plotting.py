@@ -60,12 +60,13 @@ def plot_deployment(folder: str | Path) -> list[Path]:
     height, width = mask.shape[0] * dx, mask.shape[1] * dx
     written = []
 
-    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.0 * len(groups) + 1.0, 4.2),
+                             squeeze=False, layout="constrained")
     shown = np.where(mask > 0, speed, np.nan)
     for ax, (name, data) in zip(axes[0], groups.items(), strict=True):
-        image = ax.imshow(shown, origin="lower", extent=(0, width, 0, height), cmap="Blues",
-                          interpolation="nearest")
-        ax.set_facecolor("0.25")
+        image = ax.imshow(shown, origin="lower", extent=(0, width, 0, height), cmap="Greys",
+                          vmin=0.0, vmax=float(np.nanmax(shown)) * 1.3, interpolation="nearest")
+        ax.set_facecolor("0.15")
         trajectory = data["trajectory_um"]  # [frame, env, robot, 2], y unwrapped
         env0 = trajectory[:, 0]
         for robot in range(env0.shape[1]):
@@ -73,13 +74,14 @@ def plot_deployment(folder: str | Path) -> list[Path]:
             y = np.mod(env0[:, robot, 1], height)
             jumps = np.nonzero(np.abs(np.diff(y)) > height / 2)[0] + 1
             for xs, ys in zip(np.split(x, jumps), np.split(y, jumps), strict=True):
-                ax.plot(xs, ys, lw=0.7)
+                ax.plot(xs, ys, lw=0.9)
         ax.plot(*source, marker="*", color="gold", markersize=12, markeredgecolor="k")
         ax.add_patch(plt.Circle(tuple(source), 20.0, fill=False, color="gold", ls="--"))
-        ax.set_title(f"{name}: robots of one deployment")
+        ax.set_title(name)
         ax.set_xlabel("x (µm)")
         ax.set_ylabel("y (µm)")
     fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="flow speed / mean speed")
+    fig.suptitle("robot trajectories of one deployment per policy (star: source, dashed: 20 µm)")
     out = folder / "trajectories.png"
     fig.savefig(out, dpi=130)
     plt.close(fig)
