@@ -170,22 +170,6 @@ def sample_packed(grid: ti.template(), x_um, y_um, inv_dx, periodic_x):
 
 
 @ti.func
-def sample_vector(grid: ti.template(), x_um, y_um, inv_dx, periodic_x):
-    """A two-component grid ``[ny, nx, 2]`` (the wall normal) interpolated at (x_um, y_um)."""
-    i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
-                                            periodic_x)
-    w00 = (1.0 - t_x) * (1.0 - t_y)
-    w10 = t_x * (1.0 - t_y)
-    w01 = (1.0 - t_x) * t_y
-    w11 = t_x * t_y
-    gx = (w00 * grid[j0, i0, 0] + w10 * grid[j0, i1, 0]
-          + w01 * grid[j1, i0, 0] + w11 * grid[j1, i1, 0])
-    gy = (w00 * grid[j0, i0, 1] + w10 * grid[j0, i1, 1]
-          + w01 * grid[j1, i0, 1] + w11 * grid[j1, i1, 1])
-    return gx, gy
-
-
-@ti.func
 def sample_scalar(grid: ti.template(), x_um, y_um, inv_dx, periodic_x):
     """A scalar grid ``[ny, nx]`` (the chemical field) interpolated at (x_um, y_um)."""
     i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
