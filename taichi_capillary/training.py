@@ -58,8 +58,12 @@ class TrainConfig:
     """Resume state is written every this many episodes (and at the end)."""
     task: ChemotaxisConfig = field(default_factory=ChemotaxisConfig)
     """The chemotaxis task (robot size, speed, rewards, reset rules)."""
-    ppo: PPOConfig = field(default_factory=PPOConfig)
-    """PPO hyper-parameters."""
+    ppo: PPOConfig = field(default_factory=lambda: PPOConfig(epochs=4, minibatches=4))
+    """PPO hyper-parameters. Default: 4 epochs of 4 minibatches (16 Adam steps of 100 samples
+    per member and episode) instead of SwarmRL's 20 full-batch epochs (20 steps of 400): about
+    the same number of parameter updates per episode at a quarter of the cost, which is what
+    brings a paper-length training within minutes (``benchmarks/ppo_update.py``,
+    ``benchmarks/training.py``). ``[ppo] epochs = 20, minibatches = 1`` restores SwarmRL's."""
     hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths of the actor and of the critic (paper: 2 x 128 ReLU)."""
     scene: SceneConfig = field(default_factory=SceneConfig)
