@@ -25,7 +25,7 @@ def register(subparsers) -> None:
         formatter_class=formatter(),
     )
     parser.add_argument("--population", type=int, default=8, help="members trained together")
-    parser.add_argument("--episodes", type=int, default=2000, help="episodes per member")
+    parser.add_argument("--episodes", type=int, default=1500, help="episodes per member")
     parser.add_argument("--deploy-duration-s", type=float, default=1200.0,
                         help="simulated time of each deployment")
     parser.add_argument("--seed", type=int, default=0, help="root seed")
