@@ -39,8 +39,10 @@ def _coerce(value: Any, annotation: Any, name: str) -> Any:
 def from_mapping(cls: type[T], values: Mapping[str, Any] | None = None, **overrides: Any) -> T:
     """Build the dataclass ``cls`` from ``values`` and keyword overrides, rejecting unknown keys.
 
-    Nested dataclass fields accept nested mappings. ``None`` overrides are ignored so that
-    command-line flags that were not given do not clobber values from a config file.
+    Nested dataclass fields accept nested mappings, which are merged into the field's default
+    (so ``{"ppo": {"learning_rate": 1e-3}}`` changes only the learning rate of the default PPO
+    settings). ``None`` overrides are ignored so that command-line flags that were not given do
+    not clobber values from a config file.
     """
     merged: dict[str, Any] = dict(values or {})
     merged.update({k: v for k, v in overrides.items() if v is not None})
@@ -55,11 +57,31 @@ def from_mapping(cls: type[T], values: Mapping[str, Any] | None = None, **overri
     for name, value in merged.items():
         annotation = hints.get(name)
         if dataclasses.is_dataclass(annotation) and isinstance(value, Mapping):
-            value = from_mapping(annotation, value)  # type: ignore[arg-type]
+            default = _field_default(fields[name])
+            base = to_dict(default) if dataclasses.is_dataclass(default) else {}
+            value = from_mapping(annotation, _deep_merge(base, value))  # type: ignore[arg-type]
         else:
             value = _coerce(value, annotation, name)
         kwargs[name] = value
     return cls(**kwargs)
+
+
+def _field_default(item: dataclasses.Field) -> Any:
+    if item.default is not dataclasses.MISSING:
+        return item.default
+    if item.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+        return item.default_factory()  # type: ignore[misc]
+    return None
+
+
+def _deep_merge(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in update.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
 
 
 def to_dict(config: Any) -> dict[str, Any]:

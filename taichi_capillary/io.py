@@ -34,6 +34,16 @@ def code_version() -> str:
         return __version__
 
 
+def array_digest(array: np.ndarray) -> str:
+    """A short content hash of an array (e.g. a geometry mask), for matching inputs."""
+    import hashlib
+
+    data = np.ascontiguousarray(array)
+    digest = hashlib.sha256(data.tobytes())
+    digest.update(f"{data.dtype.str}{data.shape}".encode())
+    return digest.hexdigest()[:16]
+
+
 def _json_default(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
@@ -51,7 +61,7 @@ def to_json(data: Any) -> str:
 
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds."""
+    """Yield a temporary path beside ``path``; renamed onto ``path`` if the block succeeds."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
@@ -61,7 +71,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     os.umask(umask)
     try:
         yield tmp
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the usual file mode
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual mode
         os.replace(tmp, target)
     finally:
         if tmp.exists():

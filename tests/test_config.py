@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import pytest
@@ -33,6 +34,20 @@ def test_nested_mapping_and_coercion() -> None:
     assert config.inner == _Inner(3.0)
     assert config.shape == (4, 5)
     assert to_dict(config)["inner"] == {"rate_per_s": 3.0}
+
+
+@dataclass(frozen=True)
+class _WithFactory:
+    inner: _Inner = dataclasses.field(default_factory=lambda: _Inner(rate_per_s=5.0))
+    other: _Outer = _Outer(count=9)
+
+
+def test_nested_mapping_merges_into_the_field_default() -> None:
+    config = from_mapping(_WithFactory, {"other": {"radius_um": 3.0}, "inner": {}})
+    assert config.inner.rate_per_s == 5.0  # the factory's value, not the class default 1.0
+    assert (config.other.radius_um, config.other.count) == (3.0, 9)
+    with pytest.raises(ConfigError, match="rate_per_s"):
+        from_mapping(_WithFactory, {"inner": {"rate": 1.0}})
 
 
 def test_none_override_keeps_file_value() -> None:

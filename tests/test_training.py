@@ -79,12 +79,13 @@ def test_config_file_and_flags_combine_and_unknown_keys_fail(tmp_path) -> None:
     from taichi_capillary.commands.train import resolve_config
 
     path = tmp_path / "run.toml"
-    path.write_text('episodes = 7\n[task]\nradius_um = 2.2\n[ppo]\nepochs = 4\n')
+    path.write_text('episodes = 7\n[task]\nradius_um = 2.2\n[ppo]\nlearning_rate = 0.001\n')
     args = build_parser().parse_args(["train", "--config", str(path), "--speed-bl", "3",
                                       "--out", str(tmp_path / "r")])
     config = resolve_config(args)
     assert (config.episodes, config.task.radius_um, config.task.speed_bl_per_s,
-            config.ppo.epochs) == (7, 2.2, 3.0, 4)
+            config.ppo.epochs, config.ppo.minibatches, config.ppo.learning_rate) == (
+                7, 2.2, 3.0, 4, 4, 0.001)
     path.write_text('[task]\nradius = 2.2\n')
     with pytest.raises(ConfigError, match="radius_um"):
         resolve_config(args)
