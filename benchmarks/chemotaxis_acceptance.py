@@ -27,9 +27,13 @@ def main() -> None:
     parser.add_argument("--arch", default="auto", choices=["auto", "cpu", "cuda"])
     args = parser.parse_args()
 
-    from taichi_capillary.deployment.policies import LearnedPolicy, RandomPolicy, load_checkpoints
     from taichi_capillary.deployment.runner import DeployConfig
-    from taichi_capillary.deployment.service import deploy_groups, run_checkpoints
+    from taichi_capillary.deployment.service import (
+        baseline_groups,
+        deploy_groups,
+        learned_group,
+        run_checkpoints,
+    )
     from taichi_capillary.runtime import init_taichi, torch_device
     from taichi_capillary.scene import build_scene
     from taichi_capillary.training import TrainConfig, Trainer
@@ -38,13 +42,12 @@ def main() -> None:
     scene = build_scene(arch=args.arch)
     config = TrainConfig(population=args.population, episodes=args.episodes, seed=args.seed)
     Trainer(config, args.out / "train", scene, device=torch_device()).train()
-    model, payloads = load_checkpoints(run_checkpoints(args.out / "train"))
-    names = [f"member_{int(p['member']):03d}" for p in payloads]
+    learned, _ = learned_group(run_checkpoints(args.out / "train"), 1, args.seed + 2,
+                               torch_device())
     deploy = DeployConfig(duration_s=args.deploy_duration_s, seed=args.seed + 1,
                           task=config.task)
-    groups = {"learned": {"policy": LearnedPolicy(model, 1, args.seed + 2, names),
-                          "names": names},
-              "random": {"policy": RandomPolicy(args.seed + 3), "names": ["random"]}}
+    random = baseline_groups(args.seed + 3, torch_device())["random"]
+    groups = {"learned": learned, "random": random}
     summary = deploy_groups(groups, scene, deploy, torch_device(), args.out / "deploy")
     learned = summary["groups"]["learned"]
     random = summary["groups"]["random"]

@@ -29,10 +29,10 @@ import numpy as np
 import torch
 
 from rl import PopulationActorCritic, PPOConfig, Rollout, make_optimiser, ppo_update
-from rl.sampling import ACTION_STREAM, derive_seed
+from rl.sampling import ACTION_STREAM, SHUFFLE_STREAM, derive_seed, member_generators
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
-from taichi_capillary.io import atomic_path, code_version, write_json
+from taichi_capillary.io import array_digest, atomic_path, code_version, write_json
 from taichi_capillary.scene import Scene, SceneConfig
 
 METRIC_FIELDS = (
@@ -56,6 +56,9 @@ class TrainConfig:
     """Environments pooled into each member's updates (paper: 1)."""
     checkpoint_every_episodes: int = 50
     """Resume state is written every this many episodes (and at the end)."""
+    first_member: int = 0
+    """Index of the first member: member k's seed is derived from (seed, first_member + k), so
+    a run with ``first_member = k, population = 1`` repeats member k of a larger population."""
     task: ChemotaxisConfig = field(default_factory=ChemotaxisConfig)
     """The chemotaxis task (robot size, speed, rewards, reset rules)."""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(epochs=4, minibatches=4))
@@ -76,8 +79,7 @@ class TrainConfig:
         require(self.checkpoint_every_episodes >= 1, "checkpoint_every_episodes must be >= 1")
 
     def member_seeds(self) -> list[int]:
-        return [int(np.random.SeedSequence([self.seed, k]).generate_state(1)[0])
-                for k in range(self.population)]
+        return [derive_seed(self.seed, self.first_member + k) for k in range(self.population)]
 
 
 def make_engine(scene: Scene, task: ChemotaxisConfig, n_envs: int, device: str) -> Any:
@@ -115,14 +117,17 @@ class Trainer:
         self.env.set_parameters(seeds=torch.cat(env_seed_rows))
         self.model = PopulationActorCritic(population=population, observation_dim=1,
                                            n_actions=self.env.n_actions,
-                                           hidden=config.hidden, seeds=self.seeds)
+                                           hidden=config.hidden, seeds=self.seeds, device=device)
         self.optimiser = make_optimiser(self.model, config.ppo)
-        self.action_generator = torch.Generator().manual_seed(derive_seed(config.seed,
-                                                                          ACTION_STREAM))
-        self.update_generator = torch.Generator().manual_seed(derive_seed(config.seed, 99))
+        # One random stream per member: member k acts and shuffles exactly as a population of
+        # one with its seed would (see tests/test_training.py).
+        self.action_generators = member_generators(self.seeds, ACTION_STREAM, device)
+        self.update_generators = member_generators(self.seeds, SHUFFLE_STREAM, device)
         self.best = torch.full((population,), -float("inf"), dtype=torch.float64)
+        self.best_states: list[dict[str, torch.Tensor] | None] = [None] * population
         self.episode = 0
         self.observation: torch.Tensor | None = None
+        self._best_episode: dict[int, int | None] = {}
 
     # -- run folder -------------------------------------------------------------------------
     @property
@@ -160,7 +165,9 @@ class Trainer:
         rows = []
         if self.metrics_path.exists():
             with self.metrics_path.open(newline="") as handle:
-                rows = [r for r in csv.DictReader(handle) if int(r["episode"]) < episode]
+                # A row torn by a kill mid-write has missing fields: drop it with the rest.
+                rows = [r for r in csv.DictReader(handle)
+                        if None not in r.values() and int(r["episode"]) < episode]
         with atomic_path(self.metrics_path) as tmp, tmp.open("w", newline="") as handle:
             writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
             writer.writeheader()
@@ -174,8 +181,10 @@ class Trainer:
             "env": self.env.state_dict(),
             "observation": self.observation,
             "best": self.best,
-            "action_generator": self.action_generator.get_state(),
-            "update_generator": self.update_generator.get_state(),
+            "best_states": self.best_states,
+            "best_episodes": [self._best_episode.get(k) for k in range(self.config.population)],
+            "action_generators": [g.get_state() for g in self.action_generators],
+            "update_generators": [g.get_state() for g in self.update_generators],
         }
         self.state_path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(self.state_path) as tmp:
@@ -189,17 +198,38 @@ class Trainer:
         self.env.load_state_dict(state["env"])
         self.observation = state["observation"]
         self.best = state["best"]
-        self.action_generator.set_state(state["action_generator"])
-        self.update_generator.set_state(state["update_generator"])
+        self.best_states = state["best_states"]
+        for generator, saved in zip(self.action_generators, state["action_generators"],
+                                    strict=True):
+            generator.set_state(saved)
+        for generator, saved in zip(self.update_generators, state["update_generators"],
+                                    strict=True):
+            generator.set_state(saved)
         self._truncate_metrics(self.episode)
+        # Best checkpoints written after this state was saved belong to episodes that are
+        # replayed now: put back the best of the restored history.
+        for member, episode in enumerate(state["best_episodes"]):
+            if self.best_states[member] is not None:
+                self._best_episode[member] = episode
+                self._write_member(member, float(self.best[member]))
+            else:
+                (self.out / "checkpoints" / f"member_{member:03d}.pt").unlink(missing_ok=True)
 
     def _save_member(self, member: int, reward: float) -> None:
+        self.best_states[member] = {k: v.detach().clone()
+                                    for k, v in self.model.member_state_dict(member).items()}
+        self._best_episode[member] = self.episode
+        self._write_member(member, reward)
+
+    def _write_member(self, member: int, reward: float) -> None:
         path = self.out / "checkpoints" / f"member_{member:03d}.pt"
         path.parent.mkdir(parents=True, exist_ok=True)
-        payload = {"state_dict": self.model.member_state_dict(member), "member": member,
-                   "seed": self.seeds[member], "episode": self.episode, "reward": reward,
+        payload = {"state_dict": {k: v.cpu() for k, v in self.best_states[member].items()},
+                   "member": member, "seed": self.seeds[member],
+                   "episode": self._best_episode[member], "reward": reward,
                    "config": to_dict(self.config), "geometry": self.scene.geometry.name,
-                   "geometry_hash": _mask_hash(self.scene.geometry.mask)}
+                   "geometry_hash": array_digest(self.scene.geometry.mask.astype(np.uint8)),
+                   "code_version": code_version()}
         with atomic_path(path) as tmp:
             torch.save(payload, tmp)
 
@@ -217,7 +247,7 @@ class Trainer:
             tic = time.perf_counter()
             member_obs = self.observation.reshape(population, agents, 1)
             with torch.no_grad():
-                action, log_prob, value = self.model.act(member_obs, self.action_generator)
+                action, log_prob, value = self.model.act(member_obs, self.action_generators)
             toc = time.perf_counter()
             observation, reward, _, _, info = env.step(action.reshape(self.n_envs, -1))
             simulation += time.perf_counter() - toc
@@ -229,15 +259,17 @@ class Trainer:
             rewards.append(reward.reshape(population, agents))
             resets += info["system_reset"].reshape(population, -1).sum(dim=1).cpu()
             self.observation = observation
+        # Bootstrap from the state the episode ended in, also where the system was then reset.
+        final = info.get("final_observation", self.observation)
         tic = time.perf_counter()
         with torch.no_grad():
-            last_value = self.model.critic(self.observation.reshape(population, agents, 1))
+            last_value = self.model.critic(final.reshape(population, agents, 1))
         rollout = Rollout(observations=torch.stack(observations, 1),
                           actions=torch.stack(actions, 1), log_probs=torch.stack(log_probs, 1),
                           rewards=torch.stack(rewards, 1), values=torch.stack(values, 1),
                           last_value=last_value)
         metrics = ppo_update(self.model, self.optimiser, rollout, config.ppo,
-                             self.update_generator)
+                             self.update_generators)
         learning += time.perf_counter() - tic
         episode_reward = rollout.rewards.sum(dim=(1, 2)).double() / config.envs_per_member
         return {"reward": episode_reward.cpu(), "resets": resets,
@@ -271,7 +303,8 @@ class Trainer:
                 bar.set_postfix(mean_reward=f"{float(result['reward'].mean()):.3g}")
         bar.close()
         if self.episode >= config.episodes:
-            (self.out / "COMPLETE").write_text(f"{self.episode} episodes\n")
+            with atomic_path(self.out / "COMPLETE") as tmp:
+                tmp.write_text(f"{self.episode} episodes\n")
         return self.out
 
     def _rows(self, result: dict[str, torch.Tensor]) -> list[dict[str, Any]]:
@@ -290,12 +323,6 @@ class Trainer:
                 row[key] = float(result[key][member]) if key in result else float("nan")
             rows.append(row)
         return rows
-
-
-def _mask_hash(mask: np.ndarray) -> str:
-    import hashlib
-
-    return hashlib.sha256(np.ascontiguousarray(mask, dtype=np.uint8).tobytes()).hexdigest()[:16]
 
 
 def read_metrics(run: str | Path) -> dict[str, np.ndarray]:

@@ -198,7 +198,7 @@ def test_restored_state_dict_continues_bit_for_bit(taichi_cpu):
     assert torch.equal(other.step, engine.step)
 
 
-def test_env_result_does_not_depend_on_batch_size_and_seeds_matter(taichi_cpu):
+def test_env_result_depends_only_on_its_seed(taichi_cpu):
     geometry, flow = _channel()
     config = SystemConfig(n_robots=2, rbc_count=6)
     small = ParticleEngine(config, geometry, flow, None, 2)
@@ -208,8 +208,8 @@ def test_env_result_does_not_depend_on_batch_size_and_seeds_matter(taichi_cpu):
     for engine in (small, large):
         engine.reset()
         engine.advance(None, 100)
-    assert torch.equal(small.position_um, large.position_um[:2])
-    assert not torch.equal(large.position_um[0], large.position_um[2])  # env index matters
+    assert torch.equal(small.position_um, large.position_um[:2])  # batch size does not matter
+    assert torch.equal(large.position_um[0], large.position_um[2])  # nor the env's index
     assert not torch.equal(large.position_um[1], large.position_um[3])  # the seed matters
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -37,18 +38,52 @@ def uninterrupted(default_scene, taichi_cpu, tmp_path_factory) -> Path:
     return out
 
 
-def test_resumed_training_continues_the_same_history(uninterrupted, default_scene,
-                                                      tmp_path) -> None:
+class _Killed(Exception):
+    pass
+
+
+def test_killed_training_resumes_with_the_same_history(uninterrupted, default_scene,
+                                                       tmp_path) -> None:
     out = tmp_path / "resumed"
-    # Interrupt after 3 episodes: the resume state is from episode 2, so episode 2's metrics
-    # row is written but not covered by a checkpoint.
-    Trainer(_config(), out, default_scene).train(progress=False, stop_after_episodes=3)
+    trainer = Trainer(_config(), out, default_scene)
+    run_episode = trainer.run_episode
+
+    def dying_run_episode():
+        if trainer.episode == 3:  # killed during episode 3
+            raise _Killed
+        return run_episode()
+
+    trainer.run_episode = dying_run_episode
+    with pytest.raises(_Killed):
+        trainer.train(progress=False)
+    # The resume state is from episode 2 (checkpoint every 2), so episode 2's metrics rows are
+    # written but not covered by it; a torn half-written row is dropped too.
     assert len(_rows(out)) == 3 * 2
+    with (out / "metrics.csv").open("a") as handle:
+        handle.write("3,0,1.5")
     resumed = Trainer(_config(), out, default_scene)
     resumed.train(progress=False)
     assert resumed.episode == 5
     assert _rows(out) == _rows(uninterrupted)
     assert (out / "COMPLETE").exists()
+    for member in range(2):
+        saved = torch.load(out / "checkpoints" / f"member_{member:03d}.pt", weights_only=False)
+        reference = torch.load(uninterrupted / "checkpoints" / f"member_{member:03d}.pt",
+                               weights_only=False)
+        assert saved["episode"] == reference["episode"]
+        for key, value in reference["state_dict"].items():
+            assert torch.equal(saved["state_dict"][key], value)
+
+
+def test_population_member_equals_a_separate_run_with_its_seed(uninterrupted, default_scene,
+                                                               tmp_path) -> None:
+    # Member 1 of the population of 2, trained alone (first_member = 1, population = 1).
+    out = tmp_path / "alone"
+    Trainer(_config(population=1, first_member=1), out, default_scene).train(progress=False)
+    together = read_metrics(uninterrupted)
+    alone = read_metrics(out)
+    np.testing.assert_allclose(alone["reward"][:, 0], together["reward"][:, 1], rtol=1e-4)
+    np.testing.assert_allclose(alone["entropy"][:, 0], together["entropy"][:, 1], rtol=1e-4)
 
 
 def test_best_checkpoint_holds_the_best_episode_of_each_member(uninterrupted) -> None:
@@ -60,12 +95,6 @@ def test_best_checkpoint_holds_the_best_episode_of_each_member(uninterrupted) ->
         assert payload["reward"] == pytest.approx(rewards.max())
         assert payload["episode"] == int(rewards.argmax())
         assert payload["config"]["task"]["radius_um"] == 1.4
-
-
-def test_members_learn_independently(uninterrupted) -> None:
-    table = read_metrics(uninterrupted)
-    assert table["reward"].shape == (5, 2)
-    assert not (table["reward"][:, 0] == table["reward"][:, 1]).all()
 
 
 def test_a_different_configuration_is_refused_in_the_same_folder(uninterrupted,

@@ -41,14 +41,14 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from taichi_capillary.commands.deploy import format_table
-    from taichi_capillary.deployment.policies import (
-        LearnedPolicy,
-        RandomPolicy,
-        RunAndRotatePolicy,
-        load_checkpoints,
-    )
+    from taichi_capillary.config import to_dict
     from taichi_capillary.deployment.runner import DeployConfig
-    from taichi_capillary.deployment.service import deploy_groups, run_checkpoints
+    from taichi_capillary.deployment.service import (
+        baseline_groups,
+        deploy_groups,
+        learned_group,
+        run_checkpoints,
+    )
     from taichi_capillary.io import to_json
     from taichi_capillary.plotting import plot_deployment, plot_flow_speed
     from taichi_capillary.runtime import init_taichi, torch_device
@@ -82,22 +82,16 @@ def run(args: argparse.Namespace) -> int:
     deploy_config = DeployConfig(duration_s=args.deploy_duration_s, seed=args.seed + 1,
                                  task=train_config.task)
     summary_path = out / "deploy" / "summary.json"
+    learned, _ = learned_group(run_checkpoints(out / "train"), 1, args.seed + 2, torch_device())
     summary = None
-    if summary_path.exists():
+    if summary_path.exists():  # reuse only a deployment of exactly these checkpoints
         saved = json.loads(summary_path.read_text())
-        from taichi_capillary.config import to_dict
-
-        if saved.get("config") == json.loads(to_json(to_dict(deploy_config))):
+        if (saved.get("config") == json.loads(to_json(to_dict(deploy_config)))
+                and saved.get("deployed", {}).get("learned") == learned["provenance"]):
             summary = saved
             print("      reusing the completed deployment in", summary_path.parent)
     if summary is None:
-        model, payloads = load_checkpoints(run_checkpoints(out / "train"))
-        names = [f"member_{int(p['member']):03d}" for p in payloads]
-        groups = {
-            "learned": {"policy": LearnedPolicy(model, 1, args.seed + 2, names), "names": names},
-            "random": {"policy": RandomPolicy(args.seed + 3), "names": ["random"]},
-            "run-and-rotate": {"policy": RunAndRotatePolicy(), "names": ["run-and-rotate"]},
-        }
+        groups = {"learned": learned, **baseline_groups(args.seed + 3, torch_device())}
         summary = deploy_groups(groups, scene, deploy_config, torch_device(), out / "deploy",
                                 progress=progress)
 

@@ -35,7 +35,9 @@ def register(subparsers) -> None:
     parser.add_argument("--speed-bl", type=float, help="swim speed in body lengths/s (default: "
                         "checkpoint's, or 2.5)")
     parser.add_argument("--duration-s", type=float, default=7200.0, help="simulated time")
-    parser.add_argument("--robots", type=int, default=10, help="robots per deployment")
+    parser.add_argument("--robots", type=int, default=None,
+                        help="robots per deployment (default: checkpoint's, or 10); success "
+                             "needs 80 %% of them within 20 um (8 of 10)")
     parser.add_argument("--repeats", type=int, default=1, help="deployments per policy")
     parser.add_argument("--record-every-s", type=float, default=1.0,
                         help="interval of recorded distances")

@@ -21,13 +21,13 @@ class RandomPolicy:
 
     name = "random"
 
-    def __init__(self, seed: int) -> None:
-        self.generator = torch.Generator().manual_seed(int(seed))
+    def __init__(self, seed: int, device: str = "cpu") -> None:
+        self.generator = torch.Generator(device=device).manual_seed(int(seed))
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         shape = observation.shape[:-1]
-        return torch.randint(0, len(ACTION_NAMES), shape, generator=self.generator).to(
-            observation.device)
+        return torch.randint(0, len(ACTION_NAMES), shape, generator=self.generator,
+                             device=observation.device)
 
 
 class RunAndRotatePolicy:
@@ -48,10 +48,11 @@ class LearnedPolicy:
     ``m * R + r`` runs member m. Actions are sampled from each member's policy.
     """
 
-    def __init__(self, model: Any, repeats: int, seed: int, names: list[str]) -> None:
-        self.model = model
+    def __init__(self, model: Any, repeats: int, seed: int, names: list[str],
+                 device: str = "cpu") -> None:
+        self.model = model.to(device)
         self.repeats = repeats
-        self.generator = torch.Generator().manual_seed(int(seed))
+        self.generator = torch.Generator(device=device).manual_seed(int(seed))
         self.names = names
 
     @property
@@ -76,7 +77,17 @@ def load_checkpoints(paths: list[Path]) -> tuple[Any, list[dict[str, Any]]]:
     for path in paths:
         if not Path(path).exists():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
-        payloads.append(torch.load(path, map_location="cpu", weights_only=False))
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as error:  # noqa: BLE001 - any unreadable file gets the same message
+            raise ValueError(f"{path} is not a checkpoint written by 'capillary train' "
+                             f"({type(error).__name__}: {error})") from None
+        missing = {"state_dict", "config", "seed", "member"} - set(payload if isinstance(
+            payload, dict) else {})
+        if missing:
+            raise ValueError(f"{path} is not a member checkpoint of 'capillary train' "
+                             f"(missing {sorted(missing)})")
+        payloads.append(payload)
     hidden = tuple(payloads[0]["config"]["hidden"])
     model = PopulationActorCritic(population=len(payloads), observation_dim=1,
                                   n_actions=len(ACTION_NAMES), hidden=hidden,

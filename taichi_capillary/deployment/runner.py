@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,7 +12,7 @@ import torch
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.deployment.metrics import MetricsConfig, deployment_metrics
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
-from taichi_capillary.io import atomic_h5, write_json
+from taichi_capillary.io import array_digest, atomic_h5, code_version, write_json
 from taichi_capillary.scene import Scene
 
 
@@ -43,11 +41,20 @@ class DeployConfig:
         require(self.record_every_s > 0, "record_every_s must be positive")
         ratio = self.record_every_s / self.task.decision_interval_s
         require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
-                "record_every_s must be a whole multiple of the decision interval")
+                f"record_every_s ({self.record_every_s}) must be a whole multiple of the decision "
+                f"interval ({self.task.decision_interval_s} s)")
+        decisions = self.duration_s / self.task.decision_interval_s
+        require(abs(decisions - round(decisions)) < 1e-6,
+                f"duration_s ({self.duration_s}) must be a whole multiple of the decision "
+                f"interval ({self.task.decision_interval_s} s)")
+        require(self.duration_s >= 2 * self.record_every_s,
+                f"duration_s ({self.duration_s}) must cover at least two recording intervals "
+                f"(record_every_s = {self.record_every_s})")
 
 
 def mask_hash(mask: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(mask, dtype=np.uint8).tobytes()).hexdigest()[:16]
+    """The geometry digest stored in checkpoints."""
+    return array_digest(np.asarray(mask).astype(np.uint8))
 
 
 def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geometry: Any,
@@ -59,7 +66,7 @@ def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geome
     for payload in payloads:
         trained = payload["config"]["task"]
         problems = []
-        for key in ("radius_um", "speed_bl_per_s", "n_robots"):
+        for key in ("radius_um", "speed_bl_per_s", "n_robots", "flow_scale"):
             if not np.isclose(float(trained[key]), float(getattr(task, key))):
                 problems.append(f"{key}: trained {trained[key]}, deploying {getattr(task, key)}")
         if payload.get("geometry_hash") not in (None, geometry_hash):
@@ -77,11 +84,12 @@ def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: De
     """Run ``policy`` on ``members × repeats`` environments and return series and metrics."""
     from tqdm import tqdm
 
-    task = dataclasses.replace(config.task, reset_every_episodes=2**62,
-                               drift_reset_robots=config.task.n_robots + 1)
+    task = config.task.without_resets()
     n_envs = members * config.repeats
     env = ChemotaxisEnv(engine_factory(task, n_envs), task, scene.geometry.height_um)
-    env.set_parameters(seeds=env_seeds(config.seed, n_envs))
+    # Every member and every policy deployed with this config starts from the same R systems,
+    # so that policies are compared on the same starts (paired comparison).
+    env.set_parameters(seeds=env_seeds(config.seed, config.repeats).repeat(members))
     observation, _ = env.reset()
     decisions = int(round(config.duration_s / task.decision_interval_s))
     every = int(round(config.record_every_s / task.decision_interval_s))
@@ -139,6 +147,10 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
     summary: dict[str, Any] = {
         "estimator": config.metrics.describe(),
         "config": to_dict(config),
+        "scene": to_dict(scene.config),
+        "code_version": code_version(),
+        "deployed": {group: sources[group].get("provenance", sources[group]["names"])
+                     for group in results},
         "geometry": scene.geometry.name,
         "source_um": list(config.task.source_um),
         "policies": {},

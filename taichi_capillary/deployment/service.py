@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
 from taichi_capillary.config import from_mapping
+from taichi_capillary.deployment.metrics import MetricsConfig
 from taichi_capillary.deployment.policies import (
     LearnedPolicy,
     RandomPolicy,
@@ -38,6 +40,25 @@ def run_checkpoints(run: Path) -> list[Path]:
     return paths
 
 
+def learned_group(paths: list[Path], repeats: int, seed: int, device: str,
+                  ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """The "learned" deployment group of member checkpoints, and their payloads."""
+    model, payloads = load_checkpoints(paths)
+    names = [f"member_{int(p['member']):03d}" for p in payloads]
+    provenance = [{"name": name, "path": str(path), "episode": payload.get("episode"),
+                   "reward": payload.get("reward"), "code_version": payload.get("code_version")}
+                  for name, path, payload in zip(names, paths, payloads, strict=True)]
+    group = {"policy": LearnedPolicy(model, repeats, seed, names, device=device),
+             "names": names, "provenance": provenance}
+    return group, payloads
+
+
+def baseline_groups(seed: int, device: str) -> dict[str, dict[str, Any]]:
+    """The two reference policies: uniform random actions, and run-and-rotate."""
+    return {"random": {"policy": RandomPolicy(seed, device=device), "names": ["random"]},
+            "run-and-rotate": {"policy": RunAndRotatePolicy(), "names": ["run-and-rotate"]}}
+
+
 def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: DeployConfig,
                   device: str, out: Path, progress: bool = True) -> dict[str, Any]:
     """Deploy each group ({"policy", "names"}) and write the outputs."""
@@ -50,13 +71,14 @@ def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: Deplo
 
 
 def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
-    from taichi_capillary.runtime import init_taichi, torch_device
+    from taichi_capillary.runtime import init_taichi, resolve_arch, torch_device
     from taichi_capillary.scene import build_scene, scene_geometry
 
-    payloads, model = [], None
+    payloads, learned = [], None
+    device = "cuda" if resolve_arch(args.arch) == "cuda" else "cpu"
     if args.run is not None or args.checkpoint is not None:
         paths = run_checkpoints(args.run) if args.run is not None else [args.checkpoint]
-        model, payloads = load_checkpoints(paths)
+        learned, payloads = learned_group(paths, args.repeats, args.seed, device)
     trained = payloads[0]["config"] if payloads else None
     task_values = dict(trained["task"]) if trained else {}
     task_values.update({k: v for k, v in {"radius_um": args.radius_um,
@@ -69,21 +91,18 @@ def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
     if args.flow is not None:
         scene_values["flow"] = args.flow
     scene_config = from_mapping(SceneConfig, scene_values)
+    metrics = MetricsConfig(required_robots=math.ceil(0.8 * task.n_robots))
     config = DeployConfig(duration_s=args.duration_s, repeats=args.repeats,
-                          record_every_s=args.record_every_s, seed=args.seed, task=task)
+                          record_every_s=args.record_every_s, seed=args.seed, task=task,
+                          metrics=metrics)
     if payloads:
         check_transfer(payloads, task, scene_geometry(scene_config), args.transfer)
     init_taichi(args.arch, threads=args.threads)
     scene = build_scene(scene_config, arch=args.arch, progress=not args.no_progress)
-    if payloads:
-        names = [f"member_{int(p['member']):03d}" for p in payloads]
-        groups = {"learned": {"policy": LearnedPolicy(model, config.repeats, args.seed, names),
-                              "names": names}}
-    elif args.policy == "random":
-        groups = {"random": {"policy": RandomPolicy(args.seed), "names": ["random"]}}
+    if learned is not None:
+        groups = {"learned": learned}
     else:
-        groups = {"run-and-rotate": {"policy": RunAndRotatePolicy(),
-                                     "names": ["run-and-rotate"]}}
+        groups = {args.policy: baseline_groups(args.seed, torch_device())[args.policy]}
     return deploy_groups(groups, scene, config, torch_device(), Path(args.out),
                          progress=not args.no_progress)
 

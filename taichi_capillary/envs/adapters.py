@@ -28,8 +28,7 @@ def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> tuple[Chemo
 
         scene = build_scene(progress=False)
     # The adapters run single episodes; the system resets happen through reset().
-    config = dataclasses.replace(config, reset_every_episodes=2**62,
-                                 drift_reset_robots=config.n_robots + 1)
+    config = config.without_resets()
     core = ChemotaxisEnv(make_engine(scene, config, 1, device), config, scene.geometry.height_um)
     bound = config.observation_weight * config.concentration_scale * float(
         np.max(scene.field.concentration))

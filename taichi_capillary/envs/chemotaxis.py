@@ -10,14 +10,17 @@ system is *not* reset at episode ends (the trainer bootstraps the last value). A
 reset (new random start) only after ``reset_every_episodes`` uninterrupted episodes, or when
 ``drift_reset_robots`` robots have drifted below the unwrapped height
 ``drift_threshold_fraction × drift_reference_height_um``; both rules are checked at episode ends,
-and ``info["system_reset"]`` says which environments were reset. ``terminated`` is always False:
-the task has no terminal state. This is Gymnasium's vector-env API with the environment
-handling its own resets (``metadata["autoreset_mode"] = "disabled"``: callers never reset
-individual environments themselves).
+and ``info["system_reset"]`` says which environments were reset. A reset environment returns
+the observation 0 (as after ``reset()``); the observation its old system ended with is in
+``info["final_observation"]``, for bootstrapping the value of the episode that ended.
+``terminated`` is always False: the task has no terminal state. This is Gymnasium's vector-env
+API with the environment handling its own resets (``metadata["autoreset_mode"] =
+"disabled"``: callers never reset individual environments themselves).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -76,6 +79,11 @@ class ChemotaxisConfig:
     def drift_threshold_um(self) -> float:
         return self.drift_threshold_fraction * self.drift_reference_height_um
 
+    def without_resets(self) -> ChemotaxisConfig:
+        """The same task with both system-reset rules switched off (deployment, adapters)."""
+        return dataclasses.replace(self, reset_every_episodes=2**62,
+                                   drift_reset_robots=self.n_robots + 1)
+
 
 def env_seeds(seed: int, n_envs: int) -> torch.Tensor:
     """Independent 63-bit seeds for ``n_envs`` environments derived from one seed."""
@@ -118,26 +126,34 @@ class ChemotaxisEnv:
         self.system_resets = torch.zeros(self.n_envs, dtype=torch.int64, device=self.device)
         self.single_observation_shape = (1,)
         self.n_actions = len(ACTION_NAMES)
+        engine.set_env_parameters(radius_um=config.radius_um,
+                                  speed_bl_per_s=config.speed_bl_per_s,
+                                  flow_scale=config.flow_scale)
 
     # -- parameters -----------------------------------------------------------------------
     def set_parameters(
         self,
-        seeds: torch.Tensor,
+        seeds: torch.Tensor | None = None,
         radius_um: torch.Tensor | float | None = None,
         speed_bl_per_s: torch.Tensor | float | None = None,
         flow_scale: torch.Tensor | float | None = None,
     ) -> None:
-        """Per-environment robot radius, swim speed, flow scale and seed (defaults: config)."""
+        """Per-environment seed, robot radius, swim speed and flow scale; None keeps a value.
 
-        def column(value: torch.Tensor | float | None, default: float) -> torch.Tensor:
-            value = default if value is None else value
-            return torch.as_tensor(value, dtype=torch.float32).expand(self.n_envs).clone()
+        The task's values are set when the environment is made, so this is only needed for
+        batches that mix parameter points (e.g. model transfer across sizes and speeds).
+        """
+
+        def column(value: torch.Tensor | float | None, dtype: torch.dtype) -> torch.Tensor | None:
+            if value is None:
+                return None
+            return torch.as_tensor(value, dtype=dtype).expand(self.n_envs).clone()
 
         self.engine.set_env_parameters(
-            radius_um=column(radius_um, self.config.radius_um),
-            speed_bl_per_s=column(speed_bl_per_s, self.config.speed_bl_per_s),
-            flow_scale=column(flow_scale, self.config.flow_scale),
-            seed=torch.as_tensor(seeds, dtype=torch.int64).reshape(self.n_envs).clone(),
+            radius_um=column(radius_um, torch.float64),
+            speed_bl_per_s=column(speed_bl_per_s, torch.float64),
+            flow_scale=column(flow_scale, torch.float64),
+            seed=column(seeds, torch.int64),
         )
 
     # -- Gymnasium-style API ----------------------------------------------------------------
@@ -148,7 +164,7 @@ class ChemotaxisEnv:
         followed by the same actions reproduces the same trajectory bit for bit.
         """
         if seed is not None:
-            self.set_parameters(env_seeds(seed, self.n_envs))
+            self.set_parameters(seeds=env_seeds(seed, self.n_envs))
             self.engine.step.zero_()
             self.engine.reset_count.zero_()
         self.engine.reset(None)
@@ -166,7 +182,10 @@ class ChemotaxisEnv:
         if actions.shape != (self.n_envs, self.n_robots):
             raise ValueError(f"actions must have shape {(self.n_envs, self.n_robots)}, "
                              f"got {tuple(actions.shape)}")
-        if actions.numel() and (int(actions.min()) < 0 or int(actions.max()) >= self.n_actions):
+        if actions.dtype.is_floating_point or actions.dtype == torch.bool:
+            raise ValueError(f"actions must be integers in [0, {self.n_actions}), "
+                             f"got dtype {actions.dtype}")
+        if actions.numel() and bool(((actions < 0) | (actions >= self.n_actions)).any()):
             raise ValueError(f"actions must be integers in [0, {self.n_actions})")
         self.engine.advance(actions.to(torch.int32).contiguous(), self.steps_per_decision)
         current = self._concentration()
@@ -178,9 +197,16 @@ class ChemotaxisEnv:
         terminated = torch.zeros(self.n_envs, self.n_robots, dtype=torch.bool, device=self.device)
         truncated = torch.full_like(terminated, episode_end)
         reset_mask = torch.zeros(self.n_envs, dtype=torch.bool, device=self.device)
+        info: dict[str, Any] = {"system_reset": reset_mask}
         if episode_end:
             reset_mask = self._apply_reset_rules()
-        return observation, reward, terminated, truncated, {"system_reset": reset_mask}
+            info["system_reset"] = reset_mask
+            if bool(reset_mask.any()):
+                # A reset system starts afresh (observation 0, as after reset()); the old
+                # system's last observation is kept for bootstrapping the value.
+                info["final_observation"] = observation.clone()
+                observation = observation.masked_fill(reset_mask[:, None, None], 0.0)
+        return observation, reward, terminated, truncated, info
 
     # -- helpers ------------------------------------------------------------------------------
     def _concentration(self) -> torch.Tensor:

@@ -211,14 +211,15 @@ def fill_noise(noise: ti.template(), e, n, n_single, step_lo, step_hi, key0, key
     (3 per particle: x, y, theta).
 
     Particles ``i < n_single`` (the robots, or all when passive rotation is on) take one Philox
-    call each: counter (step, i, env), words 0-1 -> (x, y), words 2-3 -> theta. The passive
+    call each: counter (step, i, 0) under the env's own seed as key (so an env's noise does not
+    depend on its index in the batch), words 0-1 -> (x, y), words 2-3 -> theta. The passive
     particles need two normals only, so one call serves the pair of ranks 2k, 2k+1 (rank =
-    i - n_single): counter (step, 2^31 | k, env), words 0-1 for the even rank, 2-3 for the odd.
+    i - n_single): counter (step, 2^31 | k, 0), words 0-1 for the even rank, 2-3 for the odd.
     Filling a thread-local buffer in its own short loop lets the compiler overlap (and
     vectorise) the independent iterations, which the long per-particle update cannot.
     """
     for i in range(n_single):
-        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, i, e, key0, key1)
+        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, i, 0, key0, key1)
         gx, gy = normal_pair(w0, w1)
         g_theta, g_unused = normal_pair(w2, w3)
         noise[3 * i] = gx
@@ -226,7 +227,7 @@ def fill_noise(noise: ti.template(), e, n, n_single, step_lo, step_hi, key0, key
         noise[3 * i + 2] = g_theta
     for k in range((n - n_single + 1) // 2):
         pair_index = ti.u32(0x80000000) | ti.cast(k, ti.u32)
-        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, pair_index, e, key0, key1)
+        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, pair_index, 0, key0, key1)
         ax, ay = normal_pair(w0, w1)
         bx, by = normal_pair(w2, w3)
         i = n_single + 2 * k
@@ -421,7 +422,8 @@ def place_kernel(
     a_i + a_j from every particle placed before it. Robots (particles < n_robots) are drawn in
     y in [robot_y_min, robot_y_max]; RBCs anywhere. Orientations are uniform in [0, 2 pi).
     The draws are Philox words keyed by (seed, placement stream) with counter
-    (attempt, reset count, particle, env). ``failures[e]`` counts particles that found no spot.
+    (attempt, reset count, particle, 0): an env's start depends on its seed, not its index.
+    ``failures[e]`` counts particles that found no spot.
     """
     ti.loop_config(block_dim=block, block_dim_adaptive=False)
     for e in range(position.shape[0]):
@@ -441,7 +443,7 @@ def place_kernel(
                 placed = 0
                 attempt = 0
                 while placed == 0 and attempt < max_attempts:
-                    w0, w1, w2, w3 = philox4x32(attempt, episode, i, e, key0, key1)
+                    w0, w1, w2, w3 = philox4x32(attempt, episode, i, 0, key0, key1)
                     x = width * ti.cast(uniform_open(w0), ti.f64)
                     y = y_low + y_span * ti.cast(uniform_open(w1), ti.f64)
                     if y >= height:

@@ -73,15 +73,16 @@ def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robo
     """Standard normals [E, N, 3] (x, y, theta) that the engine uses at ``step``.
 
     Robots (and every particle when passive rotation is on): Philox counter
-    (step lo, step hi, particle, env), words 0-1 -> x, y and words 2-3 -> theta (cos branch).
+    (step lo, step hi, particle, 0) keyed by the env's seed, words 0-1 -> x, y and words 2-3
+    -> theta (cos branch).
     Passive particles otherwise: one call per pair of ranks r = 2k, 2k+1 (r = index - n_robots),
-    counter (step lo, step hi, 2^31 | k, env); words 0-1 for the even rank, 2-3 for the odd.
+    counter (step lo, step hi, 2^31 | k, 0); words 0-1 for the even rank, 2-3 for the odd.
     """
     n_envs = len(seed)
     out = np.zeros((n_envs, n_particles, 3))
     key_lo, key_hi = split_u64_numpy(seed)
     step_lo, step_hi = split_u64_numpy(step)
-    env = np.arange(n_envs, dtype=np.uint32)
+    env = np.zeros(n_envs, dtype=np.uint32)  # the env enters through its seed only
     key = np.stack([key_lo, key_hi], axis=-1)[:, None, :]
     single = np.arange(n_particles) if rotate_passive else np.arange(n_robots)
     if len(single):
