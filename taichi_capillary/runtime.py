@@ -29,14 +29,17 @@ def resolve_arch(arch: str) -> str:
 def init_taichi(arch: str = "auto", threads: int | None = None, debug: bool = False) -> str:
     """Initialise Taichi once per process and return the arch in use ("cpu" or "cuda").
 
-    A second call with the same arch is a no-op; asking for a different arch after Taichi is
-    initialised re-initialises it (all existing fields are lost), which only tests should do.
+    A second call with the same arch (and no explicit thread count) is a no-op; asking for a
+    different arch or thread count after Taichi is initialised re-initialises it (all existing
+    fields are lost), which only tests should do.
     ``threads`` limits CPU threads (None: Taichi's default, all cores).
     """
     resolved = resolve_arch(arch)
     key = f"{resolved}/{threads}/{debug}"
     if _state.get("key") == key:
         return resolved
+    if _state.get("arch") == resolved and threads is None and not debug:
+        return resolved  # already running on this arch; re-initialising would drop all fields
     kwargs: dict = {"arch": ti.cuda if resolved == "cuda" else ti.cpu, "debug": debug,
                     "log_level": ti.WARN, "offline_cache": True}
     if threads is not None and resolved == "cpu":

@@ -63,14 +63,24 @@ def flow_cache_key(geometry: Any, solver_settings: dict[str, Any]) -> str:
     return digest.hexdigest()[:16]
 
 
-def cached_flow(geometry: Any, depth_um: float | None, arch: str = "auto",
-                progress: bool = True) -> Any:
-    """The default steady flow of ``geometry``, solved once and then read from the cache."""
-    from taichi_capillary.flow import FlowConfig, load_flow, save_flow, solve_flow
+def cached_flow_path(geometry: Any, depth_um: float | None) -> Path:
+    """Where the default solve of ``geometry`` is cached (key: pixels, every solver setting
+    and the package version)."""
+    from taichi_capillary import __version__
+    from taichi_capillary.flow import FlowConfig
 
     settings = to_dict(FlowConfig(depth_um=depth_um, precision="f64"))
     settings.pop("arch")  # the backend does not change the answer
-    path = cache_dir() / f"flow-{flow_cache_key(geometry, settings)}.h5"
+    settings["package_version"] = __version__
+    return cache_dir() / f"flow-{flow_cache_key(geometry, settings)}.h5"
+
+
+def cached_flow(geometry: Any, depth_um: float | None, arch: str = "auto",
+                progress: bool = True) -> Any:
+    """The default steady flow of ``geometry``, solved once and then read from the cache."""
+    from taichi_capillary.flow import load_flow, save_flow, solve_flow
+
+    path = cached_flow_path(geometry, depth_um)
     if path.exists():
         return load_flow(path)
     flow = solve_flow(geometry, depth_um=depth_um, precision="f64", arch=arch, progress=progress)

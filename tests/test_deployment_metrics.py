@@ -69,3 +69,25 @@ def test_distance_uses_minimum_image_in_y() -> None:
 def test_bad_shapes_are_rejected() -> None:
     with pytest.raises(ValueError, match="frame, robot"):
         deployment_metrics(np.arange(5.0), np.zeros((4, 10)))
+
+
+def test_smoothing_longer_than_the_run_is_clipped() -> None:
+    time_s = np.arange(5.0)
+    distances = np.repeat(np.linspace(50.0, 10.0, 5)[:, None], 10, axis=1)
+    metrics = deployment_metrics(time_s, distances, MetricsConfig(smoothing_s=60.0))
+    assert metrics["final_mean_distance_um"] == 10.0
+    assert metrics["equilibrium_distance_um"] == pytest.approx(15.0)  # median of frames 3, 4
+
+
+def test_running_mean_matches_a_naive_window() -> None:
+    from taichi_capillary.deployment.metrics import running_mean
+
+    series = np.random.default_rng(2).normal(size=23)
+    for width in (1, 3, 5, 41):
+        w = min(width, series.size)
+        result = running_mean(series, width)
+        assert result.shape == series.shape
+        if w % 2 == 1:
+            half = w // 2
+            expected = [series[max(0, k - half):k + half + 1].mean() for k in range(series.size)]
+            np.testing.assert_allclose(result, expected)

@@ -74,6 +74,7 @@ def periodic_distance_um(
 
 def running_mean(series: np.ndarray, width: int) -> np.ndarray:
     """Centred running mean over ``width`` samples, shrinking the window at the ends."""
+    width = min(width, len(series))
     if width <= 1:
         return series.astype(float)
     kernel = np.ones(width)
