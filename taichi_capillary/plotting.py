@@ -99,7 +99,8 @@ def plot_deployment(folder: str | Path) -> list[Path]:
     ax.set_xlabel("time (min)")
     ax.set_ylabel("mean robot–source distance (µm)")
     ax.legend()
-    ax.set_title("distance to the source (mean over robots; band: range over deployments)")
+    ax.set_title("distance to the source (line: mean over deployments;\nband: range over "
+                 "deployments)", fontsize=10)
     fig.tight_layout()
     out = folder / "distance.png"
     fig.savefig(out, dpi=130)
