@@ -17,6 +17,14 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: Path) -> None:
+    """Write the figure atomically (temporary file, then rename)."""
+    from taichi_capillary.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=130, format="png")
+
+
 def plot_flow_speed(flow, path: str | Path, title: str = "",
                     sources_um: tuple = ((119.0, 175.0),)) -> Path:
     """Draw the normalised speed |u| / mean over the fluid (walls grey), with the sources."""
@@ -38,7 +46,7 @@ def plot_flow_speed(flow, path: str | Path, title: str = "",
     ax.set_title(f"{title} steady flow: peak/mean {np.nanmax(speed) / np.nanmean(speed):.2f}"
                  .strip())
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
+    _save(fig, path)
     plt.close(fig)
     return path
 
@@ -83,7 +91,7 @@ def plot_deployment(folder: str | Path) -> list[Path]:
     fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="flow speed / mean speed")
     fig.suptitle("robot trajectories of one deployment per policy (star: source, dashed: 20 µm)")
     out = folder / "trajectories.png"
-    fig.savefig(out, dpi=130)
+    _save(fig, out)
     plt.close(fig)
     written.append(out)
 
@@ -103,7 +111,7 @@ def plot_deployment(folder: str | Path) -> list[Path]:
                  "deployments)", fontsize=10)
     fig.tight_layout()
     out = folder / "distance.png"
-    fig.savefig(out, dpi=130)
+    _save(fig, out)
     plt.close(fig)
     written.append(out)
     return written
