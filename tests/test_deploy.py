@@ -83,7 +83,7 @@ def test_deploy_command_explains_a_mismatch(default_scene, tmp_path, capsys) -> 
 
     path = tmp_path / "member.pt"
     torch.save(_payload(default_scene.geometry), path)
-    code = main(["deploy", "--checkpoint", str(path), "--speed-bl", "4", "--duration-s", "1",
+    code = main(["deploy", "--checkpoint", str(path), "--speed-bl", "4", "--duration-s", "2",
                  "--out", str(tmp_path / "out")])
     assert code == 2
     assert "speed_bl_per_s: trained 2.5, deploying 4.0" in capsys.readouterr().err
