@@ -60,10 +60,11 @@ METRICS = (
 class PPOConfig:
     """PPO hyperparameters. Defaults are the paper's (SPEC section 6) where it states them.
 
-    Epochs and minibatches: the default is the paper's code (SwarmRL): 20 full-batch epochs per
-    update, one update per 40-decision episode of 10 robots (400 samples per member). We keep it
-    because the learning dynamics at lr 0.002 depend on it and it needs no shuffling (so no
-    generator). Its price, measured by ``benchmarks/ppo_update.py`` for P = 30 on one CPU thread
+    Epochs and minibatches: this library's default is the paper's code (SwarmRL): 20 full-batch
+    epochs per update, one update per 40-decision episode of 10 robots (400 samples per member),
+    which needs no shuffling (so no generator). (``taichi_capillary.training.TrainConfig`` picks
+    4 x 4 instead, for the cost below; see its ``ppo`` field.) The price of 20 x 1, measured by
+    ``benchmarks/ppo_update.py`` for P = 30 on one CPU thread
     (busy shared machine, CPU time): ~1.1 s per update (20 steps of ~54 ms; the batched matrix
     products are compute-bound, so it is only ~2x cheaper than 30 separate updates), i.e. ~3
     CPU-hours per 10,000 episodes for 30 members (~6 CPU-minutes per member). ``epochs=4,
