@@ -111,9 +111,8 @@ def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: De
 
 
 def _robot_positions(env: ChemotaxisEnv, n: int) -> np.ndarray:
-    position = env.engine.position_um[:n, : env.n_robots].cpu().numpy().copy()
-    position[..., 1] = env.engine.y_unwrapped_um[:n, : env.n_robots].cpu().numpy()
-    return position
+    """Robot positions [n envs, robots, 2] with y unwrapped."""
+    return env.engine.position_unwrapped_um()[:n, : env.n_robots].cpu().numpy()
 
 
 def _counters(env: ChemotaxisEnv) -> dict[str, Any]:
