@@ -50,6 +50,18 @@ def init_taichi(arch: str = "auto", threads: int | None = None, debug: bool = Fa
     return resolved
 
 
+CPU_TASK_ITEMS = 512
+"""Iterations per task of a parallel loop on Taichi's CPU backend (measured with 1.7.4: a loop
+of up to 512 iterations runs on one thread, 700 iterations split 512 + 188, whatever
+``ti.loop_config(block_dim=...)`` asks for)."""
+
+
+def env_loop_spread(arch: str) -> int:
+    """Loop iterations per environment in an env-parallel kernel so that each of Taichi's CPU
+    tasks holds one environment (``CPU_TASK_ITEMS`` on the CPU, 1 on a GPU)."""
+    return CPU_TASK_ITEMS if arch == "cpu" else 1
+
+
 def current_arch() -> str | None:
     """The arch Taichi was initialised with by ``init_taichi``, or None."""
     return _state.get("arch")

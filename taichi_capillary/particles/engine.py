@@ -30,7 +30,7 @@ from taichi_capillary.particles.walls import (
     signed_distance_um,
     wall_normal,
 )
-from taichi_capillary.runtime import current_arch
+from taichi_capillary.runtime import current_arch, env_loop_spread
 
 ACTION_TRANSLATE = 0
 ACTION_ROTATE_CCW = 1
@@ -74,6 +74,7 @@ class ParticleEngine:
                              f"is shared zero-copy, so create the engine with device={arch!r}")
         self.config = config
         self._block = 1 if arch == "cpu" else 32  # envs per thread block (see advance_kernel)
+        self._spread = env_loop_spread(arch)  # loop iterations per env (see advance_kernel)
         self.n_envs = int(n_envs)
         self.device = torch.device(device)
         self._setup_domain(geometry, flow)
@@ -297,7 +298,8 @@ class ParticleEngine:
             self._neighbour_count, self._cache_valid, self.n_robots, self.width_um, self.height_um,
             1.0 / self.dx_um, self.periodic_x, self.has_walls,
             cfg.robot_start_y_min_fraction * self.height_um,
-            cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts, self._block)
+            cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts, self._block,
+            self._spread)
         failed = int((self._failures * mask).sum())
         if failed:
             raise ValueError(
@@ -345,7 +347,7 @@ class ParticleEngine:
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
             cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
-            int(cfg.rbc_rotational_diffusion), self._capacity, self._block)
+            int(cfg.rbc_rotational_diffusion), self._capacity, self._block, self._spread)
 
     def robot_concentration(self) -> torch.Tensor:
         """The chemical field f sampled (bilinear) at the robot positions, [E, n_robots]."""

@@ -275,6 +275,125 @@ def euler_maruyama_step(
     return new_x, new_y, new_theta, capped
 
 
+@ti.func
+def advance_environment(
+    e, position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2,
+    params: F32_3, env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1,
+    counters: I64_2, grid: F32_3, normal: F32_3, neighbours: I32_3, neighbour_count: I32_2,
+    reference: F64_3, lookup: F32_3, cache_valid: I32_1,
+    n_steps, n_robots, width, height, inv_dx, periodic_x, has_walls, has_grid, epsilon,
+    extrapolation, cap_fraction, pushback_fraction, skin, rotate_passive,
+    capacity: ti.template(),
+):
+    """All ``n_steps`` steps of environment ``e`` (the body of ``advance_kernel``)."""
+    n = position.shape[1]
+    key0, key1 = split_u64(seed[e])
+    first_step = step[e]
+    swim_step = env_params[e, 0]
+    turn_step = env_params[e, 1]
+    flow_step = env_params[e, 2]
+    if cache_valid[e] == 0:
+        # after a reset or an external change of positions; otherwise the lookups carried
+        # over from the last step are reused (recomputing them here could differ in the last
+        # bit under fast math, and results must not depend on how steps are split)
+        for i in range(n):
+            if has_grid != 0:
+                refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx,
+                               periodic_x, has_walls, epsilon, extrapolation)
+            else:
+                for c in ti.static(range(4)):
+                    lookup[e, i, c] = 0.0
+        cache_valid[e] = 1
+    cached = ti.Vector.zero(ti.f32, 4 * capacity)
+    counts = ti.Vector.zero(ti.i32, capacity)
+    for i in range(n):
+        for c in ti.static(range(4)):
+            cached[4 * i + c] = lookup[e, i, c]
+    if (neighbour_count[e, 0] < 0 or 4.0 * max_displacement_sq(
+            e, position, reference, width, height, periodic_x) > skin * skin):
+        counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
+                                               neighbour_count, reference, skin, width,
+                                               height, periodic_x, counts)
+        counters[e, 2] += 1
+    caps = 0
+    pushbacks = 0
+    n_single = n_robots
+    if rotate_passive != 0:
+        n_single = n
+    noise = ti.Vector.zero(ti.f32, 3 * (capacity + 1))
+    pair = ti.Vector.zero(ti.f32, 2 * capacity)
+    for s in range(n_steps):
+        step_lo, step_hi = split_u64(first_step + s)
+        fill_noise(noise, e, n, n_single, step_lo, step_hi, key0, key1)
+        accumulate_pair_forces(e, position, params, neighbours, neighbour_count, pair,
+                               width, height, periodic_x, epsilon, extrapolation)
+        for i in range(n):
+            x = position[e, i, 0]
+            y = position[e, i, 1]
+            theta = orientation[e, i]
+            radius = params[e, i, 0]
+            action = 3
+            if i < n_robots:
+                action = actions[e, i]
+            x, y, theta, capped = euler_maruyama_step(
+                x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
+                pair[2 * i] + cached[4 * i], pair[2 * i + 1] + cached[4 * i + 1],
+                cached[4 * i + 2], cached[4 * i + 3], i < n_robots, action, swim_step,
+                turn_step, flow_step, i < n_single, cap_fraction, noise[3 * i],
+                noise[3 * i + 1], noise[3 * i + 2])
+            caps += capped
+            y, crossed = wrap(y, height)
+            if periodic_x != 0:
+                x, crossed_x = wrap(x, width)
+            position[e, i, 0] = x
+            position[e, i, 1] = y
+            orientation[e, i] = theta
+            if crossed != 0:
+                image[e, i] += crossed
+        largest = ti.cast(0.0, ti.f64)
+        for i in range(n):
+            x = position[e, i, 0]
+            y = position[e, i, 1]
+            if has_grid != 0:
+                radius = params[e, i, 0]
+                d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                    x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                    extrapolation)
+                if has_walls != 0 and d < pushback_fraction * radius:
+                    # fallback: move the centre back out along the normal, and count it
+                    out = pushback_fraction * radius - d
+                    x += out * nx
+                    y += out * ny
+                    y, crossed = wrap(y, height)
+                    image[e, i] += crossed
+                    position[e, i, 0] = x
+                    position[e, i, 1] = y
+                    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                        x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                        extrapolation)
+                    pushbacks += 1
+                cached[4 * i] = fx
+                cached[4 * i + 1] = fy
+                cached[4 * i + 2] = ux
+                cached[4 * i + 3] = uy
+            dx = minimum_image(x - reference[e, i, 0], width, periodic_x)
+            dy = minimum_image(y - reference[e, i, 1], height, 1)
+            largest = ti.max(largest, dx * dx + dy * dy)
+        if 4.0 * largest > skin * skin:
+            counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
+                                                   neighbour_count, reference, skin, width,
+                                                   height, periodic_x, counts)
+            counters[e, 2] += 1
+    for i in range(n):
+        for c in ti.static(range(4)):
+            lookup[e, i, c] = cached[4 * i + c]
+    counters[e, 0] += caps
+    counters[e, 1] += pushbacks
+    step[e] = first_step + n_steps
+    for i in range(n):
+        y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * height + position[e, i, 1]
+
+
 @ti.kernel
 def advance_kernel(
     position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2,
@@ -285,11 +404,16 @@ def advance_kernel(
     periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
     extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
     rotate_passive: ti.i32, capacity: ti.template(), block: ti.template(),
+    spread: ti.template(),
 ):
     """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch).
 
     ``capacity`` (compile-time) bounds the particles per env; ``block`` is the number of envs
-    per thread block (1 on the CPU: an env is a big work item; 32 on a GPU). Each step runs four
+    per thread block on a GPU (32). ``spread`` (compile-time) is the number of loop iterations
+    per environment: Taichi's CPU backend hands a parallel loop to its threads in chunks of
+    512 iterations (measured with 1.7.4; ``loop_config(block_dim=...)`` does not change it), so
+    a loop over 64 environments ran on one thread; with ``spread`` = 512 on the CPU every chunk
+    holds one environment (the other iterations do nothing). 1 on a GPU. Each step runs four
     short loops over the env's particles: noise, pair forces, the update, and the lookups at the new
     positions. Per-step intermediates (noise, forces, cached wall force and flow) live in
     thread-local buffers: short loops over local data let the CPU overlap independent
@@ -298,113 +422,14 @@ def advance_kernel(
     the steps are split into calls. ``force`` is unused (kept for the layout of the arguments).
     """
     ti.loop_config(block_dim=block, block_dim_adaptive=False)
-    for e in range(position.shape[0]):
-        n = position.shape[1]
-        key0, key1 = split_u64(seed[e])
-        first_step = step[e]
-        swim_step = env_params[e, 0]
-        turn_step = env_params[e, 1]
-        flow_step = env_params[e, 2]
-        if cache_valid[e] == 0:
-            # after a reset or an external change of positions; otherwise the lookups carried
-            # over from the last step are reused (recomputing them here could differ in the last
-            # bit under fast math, and results must not depend on how steps are split)
-            for i in range(n):
-                if has_grid != 0:
-                    refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx,
-                                   periodic_x, has_walls, epsilon, extrapolation)
-                else:
-                    for c in ti.static(range(4)):
-                        lookup[e, i, c] = 0.0
-            cache_valid[e] = 1
-        cached = ti.Vector.zero(ti.f32, 4 * capacity)
-        counts = ti.Vector.zero(ti.i32, capacity)
-        for i in range(n):
-            for c in ti.static(range(4)):
-                cached[4 * i + c] = lookup[e, i, c]
-        if (neighbour_count[e, 0] < 0 or 4.0 * max_displacement_sq(
-                e, position, reference, width, height, periodic_x) > skin * skin):
-            counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
-                                                   neighbour_count, reference, skin, width,
-                                                   height, periodic_x, counts)
-            counters[e, 2] += 1
-        caps = 0
-        pushbacks = 0
-        n_single = n_robots
-        if rotate_passive != 0:
-            n_single = n
-        noise = ti.Vector.zero(ti.f32, 3 * (capacity + 1))
-        pair = ti.Vector.zero(ti.f32, 2 * capacity)
-        for s in range(n_steps):
-            step_lo, step_hi = split_u64(first_step + s)
-            fill_noise(noise, e, n, n_single, step_lo, step_hi, key0, key1)
-            accumulate_pair_forces(e, position, params, neighbours, neighbour_count, pair,
-                                   width, height, periodic_x, epsilon, extrapolation)
-            for i in range(n):
-                x = position[e, i, 0]
-                y = position[e, i, 1]
-                theta = orientation[e, i]
-                radius = params[e, i, 0]
-                action = 3
-                if i < n_robots:
-                    action = actions[e, i]
-                x, y, theta, capped = euler_maruyama_step(
-                    x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
-                    pair[2 * i] + cached[4 * i], pair[2 * i + 1] + cached[4 * i + 1],
-                    cached[4 * i + 2], cached[4 * i + 3], i < n_robots, action, swim_step,
-                    turn_step, flow_step, i < n_single, cap_fraction, noise[3 * i],
-                    noise[3 * i + 1], noise[3 * i + 2])
-                caps += capped
-                y, crossed = wrap(y, height)
-                if periodic_x != 0:
-                    x, crossed_x = wrap(x, width)
-                position[e, i, 0] = x
-                position[e, i, 1] = y
-                orientation[e, i] = theta
-                if crossed != 0:
-                    image[e, i] += crossed
-            largest = ti.cast(0.0, ti.f64)
-            for i in range(n):
-                x = position[e, i, 0]
-                y = position[e, i, 1]
-                if has_grid != 0:
-                    radius = params[e, i, 0]
-                    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                        x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                        extrapolation)
-                    if has_walls != 0 and d < pushback_fraction * radius:
-                        # fallback: move the centre back out along the normal, and count it
-                        out = pushback_fraction * radius - d
-                        x += out * nx
-                        y += out * ny
-                        y, crossed = wrap(y, height)
-                        image[e, i] += crossed
-                        position[e, i, 0] = x
-                        position[e, i, 1] = y
-                        d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                            x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                            extrapolation)
-                        pushbacks += 1
-                    cached[4 * i] = fx
-                    cached[4 * i + 1] = fy
-                    cached[4 * i + 2] = ux
-                    cached[4 * i + 3] = uy
-                dx = minimum_image(x - reference[e, i, 0], width, periodic_x)
-                dy = minimum_image(y - reference[e, i, 1], height, 1)
-                largest = ti.max(largest, dx * dx + dy * dy)
-            if 4.0 * largest > skin * skin:
-                counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
-                                                       neighbour_count, reference, skin, width,
-                                                       height, periodic_x, counts)
-                counters[e, 2] += 1
-        for i in range(n):
-            for c in ti.static(range(4)):
-                lookup[e, i, c] = cached[4 * i + c]
-        counters[e, 0] += caps
-        counters[e, 1] += pushbacks
-        step[e] = first_step + n_steps
-        for i in range(n):
-            y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * height + position[e, i, 1]
+    for task in range(position.shape[0] * spread):
+        if task % spread == 0:
+            advance_environment(
+                task // spread, position, orientation, image, y_unwrapped, params, env_params,
+                actions, seed, step, counters, grid, normal, neighbours, neighbour_count,
+                reference, lookup, cache_valid, n_steps, n_robots, width, height, inv_dx,
+                periodic_x, has_walls, has_grid, epsilon, extrapolation, cap_fraction,
+                pushback_fraction, skin, rotate_passive, capacity)
 
 
 @ti.kernel
@@ -414,7 +439,7 @@ def place_kernel(
     neighbour_count: I32_2, cache_valid: I32_1, n_robots: ti.i32, width: ti.f64,
     height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f64, robot_y_max: ti.f64,
-    max_attempts: ti.i32, block: ti.template(),
+    max_attempts: ti.i32, block: ti.template(), spread: ti.template(),
 ):
     """Overlap-free random placement (rejection sampling) of the selected environments.
 
@@ -423,11 +448,13 @@ def place_kernel(
     y in [robot_y_min, robot_y_max]; RBCs anywhere. Orientations are uniform in [0, 2 pi).
     The draws are Philox words keyed by (seed, placement stream) with counter
     (attempt, reset count, particle, 0): an env's start depends on its seed, not its index.
-    ``failures[e]`` counts particles that found no spot.
+    ``failures[e]`` counts particles that found no spot. ``block``, ``spread``: as in
+    ``advance_kernel``.
     """
     ti.loop_config(block_dim=block, block_dim_adaptive=False)
-    for e in range(position.shape[0]):
-        if env_mask[e] != 0:
+    for task in range(position.shape[0] * spread):
+        e = task // spread
+        if task % spread == 0 and env_mask[e] != 0:
             n = position.shape[1]
             key0, key1 = split_u64(seed[e])
             key1 = key1 ^ ti.u32(STREAM_PLACEMENT)
