@@ -12,10 +12,13 @@ machine (the paper: about 6 hours per training on one core).
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 
 import numpy as np
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the capillary command does (cli.py)
 
 
 def measure(population: int, episodes: int, scene, device: str, warmup: int) -> dict:
@@ -29,12 +32,19 @@ def measure(population: int, episodes: int, scene, device: str, warmup: int) -> 
         trainer.train(progress=False)
         wall = time.perf_counter() - tic
         table = read_metrics(folder)
-    simulation = float(np.nansum(table["simulation_s"][warmup:, 0]))
-    learning = float(np.nansum(table["learning_s"][warmup:, 0]))
+    simulation_each = table["simulation_s"][warmup:, 0]
+    learning_each = table["learning_s"][warmup:, 0]
+    simulation = float(np.nansum(simulation_each))
+    learning = float(np.nansum(learning_each))
     per_episode = wall / episodes
+    # The median episode, scaled by the measured overhead outside run_episode (metrics rows,
+    # checkpoints): robust to bursts of load from the machine's neighbours.
+    inside = simulation_each + learning_each
+    median_episode = float(np.median(inside)) * wall / float(np.sum(inside))
     return {"population": population, "wall_per_episode_s": per_episode,
             "simulation_share": simulation / wall, "learning_share": learning / wall,
-            "per_training_s": per_episode * 10_000 / population}
+            "per_training_s": per_episode * 10_000 / population,
+            "median_per_training_s": median_episode * 10_000 / population}
 
 
 def main() -> None:
@@ -55,17 +65,21 @@ def main() -> None:
                for p in (1, args.population)]
     print(f"taichi arch {arch}; {args.episodes} timed episodes, 10 robots + RBCs, default bed")
     print(f"{'population':>10}{'s/episode':>11}{'sim share':>11}{'learn share':>12}"
-          f"{'min per 10k-episode training':>30}")
+          f"{'min per 10k-episode training (mean, median episode)':>54}")
     for r in results:
         print(f"{r['population']:>10}{r['wall_per_episode_s']:>11.3f}"
               f"{r['simulation_share']:>11.1%}{r['learning_share']:>12.1%}"
-              f"{r['per_training_s'] / 60:>30.2f}")
+              f"{r['per_training_s'] / 60:>42.2f}{r['median_per_training_s'] / 60:>12.2f}")
     single, population = results
     print(f"amortised speed-up of population {args.population} over population 1: "
           f"{single['per_training_s'] / population['per_training_s']:.1f}x")
-    print(f"per training: {population['per_training_s'] / 60:.2f} min "
-          f"(target <= 5 min: ratio {population['per_training_s'] / 300:.2f}; paper ~360 min: "
-          f"{360 * 60 / population['per_training_s']:.0f}x faster)")
+    typical = population["median_per_training_s"]
+    print(f"per training: {typical / 60:.2f} min from the median episode, "
+          f"{population['per_training_s'] / 60:.2f} min from the mean "
+          f"(target <= 5 min: ratio {typical / 300:.2f}; paper ~360 min: "
+          f"{360 * 60 / typical:.0f}x faster)")
+    print(f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')}; load average at end "
+          f"{os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

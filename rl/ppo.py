@@ -328,8 +328,14 @@ def clip_grad_norm_per_member(
 
 
 def make_optimiser(model: torch.nn.Module, config: PPOConfig) -> torch.optim.Adam:
-    """One Adam over all stacked parameters (actor and critic); equals P separate Adams."""
-    return torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=config.adam_eps)
+    """One Adam over all stacked parameters (actor and critic); equals P separate Adams.
+
+    The fused implementation (one kernel per parameter for the whole Adam step) is the same
+    elementwise update; for P = 30 it made a PPO update ~20 % cheaper than the default
+    per-operation implementation (``benchmarks/ppo_update.py``).
+    """
+    return torch.optim.Adam(model.parameters(), lr=config.learning_rate, eps=config.adam_eps,
+                            fused=True)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -10,8 +10,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
+
+# Before torch loads GNU OpenMP: its worker threads otherwise busy-wait after every operation
+# and take the cores that Taichi's threads need next (policy, then simulation, 40 times per
+# episode). Measured with benchmarks/training.py on 2 cores: simulation 0.42-0.53 s per episode
+# with PASSIVE vs 0.59-0.68 s without. An explicit OMP_WAIT_POLICY in the environment wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from taichi_capillary import __version__, commands
 from taichi_capillary.config import ConfigError
