@@ -21,19 +21,24 @@ import time
 import torch
 
 
-def measure(run_call, particle_steps_per_call: int, calls: int, repeats: int = 3) -> float:
-    """Best-of-``repeats`` particle-steps per second over ``calls`` calls (after one warm-up)."""
+def measure(run_call, particle_steps_per_call: int, calls: int,
+            repeats: int = 3) -> tuple[float, float]:
+    """Best-of-``repeats`` particle-steps per second over ``calls`` calls (after one warm-up),
+    and the cores used in that repeat (process CPU time / wall time)."""
     run_call()
-    best = math.inf
+    best, cores = math.inf, 0.0
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for _ in range(calls):
             run_call()
-        best = min(best, time.perf_counter() - start)
-    return particle_steps_per_call * calls / best
+        wall = time.perf_counter() - start
+        if wall < best:
+            best, cores = wall, (time.process_time() - cpu) / wall
+    return particle_steps_per_call * calls / best, cores
 
 
-def taichi_case(config, geometry, flow, n_envs: int, calls: int) -> tuple[float, object]:
+def taichi_case(config, geometry, flow, n_envs: int,
+                calls: int) -> tuple[float, float, object]:
     from taichi_capillary.particles import ParticleEngine
 
     engine = ParticleEngine(config, geometry, flow, None, n_envs)
@@ -45,8 +50,8 @@ def taichi_case(config, geometry, flow, n_envs: int, calls: int) -> tuple[float,
                                 dtype=torch.int32)
         engine.advance(actions, 50)
 
-    rate = measure(call, n_envs * engine.n_particles * 50, calls)
-    return rate, engine
+    rate, cores = measure(call, n_envs * engine.n_particles * 50, calls)
+    return rate, cores, engine
 
 
 class TorchReference:
@@ -131,7 +136,7 @@ def torch_case(engine, calls: int) -> float:
         for _ in range(50):
             reference.step(actions)
 
-    return measure(call, engine.n_envs * engine.n_particles * 50, calls, repeats=2)
+    return measure(call, engine.n_envs * engine.n_particles * 50, calls, repeats=2)[0]
 
 
 def jax_md_case(engine, calls: int) -> float:
@@ -168,7 +173,7 @@ def jax_md_case(engine, calls: int) -> float:
         holder["state"] = fifty_steps(holder["state"])
         holder["state"].position.block_until_ready()
 
-    return measure(call, engine.n_envs * engine.n_particles * 50, calls)
+    return measure(call, engine.n_envs * engine.n_particles * 50, calls)[0]
 
 
 def main() -> None:
@@ -190,10 +195,10 @@ def main() -> None:
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; "
           f"threads {args.threads}")
     config = SystemConfig()
-    rate_a, engine = taichi_case(config, geometry, flow, args.envs, args.calls)
+    rate_a, cores_a, engine = taichi_case(config, geometry, flow, args.envs, args.calls)
     print(f"(a) taichi, training config: E={args.envs}, N={engine.n_particles} "
           f"({engine.n_robots} robots + {engine.n_rbc} RBCs), walls + flow: "
-          f"{rate_a:.3g} particle-steps/s")
+          f"{rate_a:.3g} particle-steps/s, {cores_a:.2f} cores busy (CPU time / wall)")
     counters = {k: int(v.sum()) for k, v in engine.counters.items()}
     print(f"    safety counters after the timing: {counters}")
     rate_b = torch_case(engine, max(1, args.calls // 10))
@@ -201,7 +206,7 @@ def main() -> None:
           f"-> taichi / torch = {rate_a / rate_b:.1f}x")
     box = SystemConfig(rbc_count=engine.n_rbc, open_box_width_um=engine.width_um,
                        open_box_height_um=engine.height_um, rbc_area_fraction=0.15)
-    rate_c, open_engine = taichi_case(box, None, None, args.envs, args.calls)
+    rate_c, _, open_engine = taichi_case(box, None, None, args.envs, args.calls)
     print(f"(c) taichi, open periodic box, WCA only, same N and E: {rate_c:.3g} particle-steps/s")
     if not args.skip_jax:
         try:

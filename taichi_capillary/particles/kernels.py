@@ -5,7 +5,9 @@ numbers): the outermost loop runs over environments in parallel and each environ
 integrates all of its particles for all ``n_steps`` in order. One launch per ``advance`` (a
 per-step launch costs 0.1-0.2 ms here, a fifth of a 64-env step); no atomics; the work of an
 environment never depends on the thread that runs it, so results are bit-identical for any
-thread count. With thousands of environments the same layout fills a GPU.
+thread count. With thousands of environments the same layout fills a GPU. On the CPU each
+environment spans 512 loop iterations (``runtime.env_loop_spread``), one task of Taichi's thread
+pool, or all environments would run on one thread.
 
 Per step and environment, four short loops: (1) Philox noise into a thread-local buffer;
 (2) WCA pair forces gathered from a Verlet list (all j != i within cutoff + skin, ascending j,
