@@ -207,6 +207,39 @@ def test_fused_lookup_matches_numpy_twin_and_shared_sampler(taichi_cpu, periodic
         np.testing.assert_allclose(out[:, :3], shared, atol=2e-5)
 
 
+@ti.kernel
+def _lookup_within_kernel(grid: ti.types.ndarray(dtype=ti.f32, ndim=3),
+                          normal: ti.types.ndarray(dtype=ti.f32, ndim=3),
+                          points: ti.types.ndarray(dtype=ti.f32, ndim=2), inv_dx: ti.f32,
+                          reach: ti.f32, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+    for p in range(points.shape[0]):
+        d, nx, ny, ux, uy = walls.sample_wall_and_flow_within(
+            grid, normal, points[p, 0], points[p, 1], inv_dx, 0, reach)
+        out[p, 0] = d
+        out[p, 1] = ux
+        out[p, 2] = uy
+        out[p, 3] = nx
+        out[p, 4] = ny
+
+
+def test_lookup_within_reach_reads_the_normal_only_near_walls(taichi_cpu):
+    generator = np.random.default_rng(4)
+    ny, nx, dx, reach = 23, 17, 0.5, 0.3
+    grid = generator.normal(size=(ny, nx, 4)).astype(np.float32)
+    normal = generator.normal(size=(ny, nx, 2)).astype(np.float32)
+    points = np.stack([generator.uniform(0, nx * dx, 3000), generator.uniform(0, ny * dx, 3000)],
+                      -1).astype(np.float32)
+    out = np.zeros((points.shape[0], 5), dtype=np.float32)
+    _lookup_within_kernel(grid, normal, points, 1 / dx, reach, out)
+    expected = walls.sample_grid_numpy(np.concatenate([grid[..., :3], normal], -1),
+                                       points[:, 0], points[:, 1], dx, False)
+    np.testing.assert_allclose(out[:, :3], expected[:, :3], atol=2e-5)
+    near = out[:, 0] < reach
+    assert 0.2 < near.mean() < 0.8  # both cases are exercised
+    np.testing.assert_allclose(out[near, 3:], expected[near, 3:], atol=2e-5)
+    assert np.all(out[~near, 3:] == 0.0)
+
+
 def test_bilinear_lookup_is_exact_for_linear_field_including_periodic_seam():
     ny, nx, dx = 10, 8, 1.0
     x = (np.arange(nx) + 0.5) * dx

@@ -38,7 +38,12 @@ from taichi_capillary.particles.rng import (
     split_u64,
     uniform_open,
 )
-from taichi_capillary.particles.walls import sample_packed, sample_scalar, sample_wall_and_flow
+from taichi_capillary.particles.walls import (
+    FAR_FROM_WALL_UM,
+    sample_packed,
+    sample_scalar,
+    sample_wall_and_flow_within,
+)
 
 COUNTER_CAPS = 0
 COUNTER_PUSHBACKS = 1
@@ -185,13 +190,22 @@ def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
 def wall_and_flow_at(x, y, radius, grid: F32_3, normal: F32_3, inv_dx, periodic_x, has_walls,
                      epsilon, extrapolation):
     """Signed distance d, normal (n_x, n_y), wall force (f_x, f_y) and flow (u_x, u_y) at (x, y)
-    for a particle of the given radius: ``(d, n_x, n_y, f_x, f_y, u_x, u_y)``."""
-    d, nx, ny, ux, uy = sample_wall_and_flow(grid, normal, ti.cast(x, ti.f32),
-                                             ti.cast(y, ti.f32), inv_dx, periodic_x)
-    push = 0.0
-    if has_walls != 0:
+    for a particle of the given radius: ``(d, n_x, n_y, f_x, f_y, u_x, u_y)``.
+
+    The normal is looked up only within reach of the wall force (d < radius; the push-back
+    threshold is a fraction of it) and is (0, 0) elsewhere, where nothing uses it.
+    """
+    reach = ti.select(has_walls != 0, radius, -FAR_FROM_WALL_UM)
+    d, nx, ny, ux, uy = sample_wall_and_flow_within(grid, normal, ti.cast(x, ti.f32),
+                                                    ti.cast(y, ti.f32), inv_dx, periodic_x,
+                                                    reach)
+    fx = 0.0
+    fy = 0.0
+    if d < reach:
         push = wall_force_magnitude(d, radius, epsilon, extrapolation)
-    return d, nx, ny, push * nx, push * ny, ux, uy
+        fx = push * nx
+        fy = push * ny
+    return d, nx, ny, fx, fy, ux, uy
 
 
 @ti.func

@@ -152,6 +152,34 @@ def sample_wall_and_flow(grid: ti.template(), normal: ti.template(), x_um, y_um,
 
 
 @ti.func
+def sample_wall_and_flow_within(grid: ti.template(), normal: ti.template(), x_um, y_um, inv_dx,
+                                periodic_x, reach):
+    """``sample_wall_and_flow``, but the normal is read only where d < ``reach`` and is
+    (0, 0) elsewhere: the kernels need it only for the wall force (d < radius) and the
+    push-back (d < a fraction of the radius), and most particles are farther from a wall."""
+    i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
+                                            periodic_x)
+    w00 = (1.0 - t_x) * (1.0 - t_y)
+    w10 = t_x * (1.0 - t_y)
+    w01 = (1.0 - t_x) * t_y
+    w11 = t_x * t_y
+    d = (w00 * grid[j0, i0, 0] + w10 * grid[j0, i1, 0]
+         + w01 * grid[j1, i0, 0] + w11 * grid[j1, i1, 0])
+    ux = (w00 * grid[j0, i0, 1] + w10 * grid[j0, i1, 1]
+          + w01 * grid[j1, i0, 1] + w11 * grid[j1, i1, 1])
+    uy = (w00 * grid[j0, i0, 2] + w10 * grid[j0, i1, 2]
+          + w01 * grid[j1, i0, 2] + w11 * grid[j1, i1, 2])
+    nx = 0.0
+    ny = 0.0
+    if d < reach:
+        nx = (w00 * normal[j0, i0, 0] + w10 * normal[j0, i1, 0]
+              + w01 * normal[j1, i0, 0] + w11 * normal[j1, i1, 0])
+        ny = (w00 * normal[j0, i0, 1] + w10 * normal[j0, i1, 1]
+              + w01 * normal[j1, i0, 1] + w11 * normal[j1, i1, 1])
+    return d, nx, ny, ux, uy
+
+
+@ti.func
 def sample_packed(grid: ti.template(), x_um, y_um, inv_dx, periodic_x):
     """(signed distance, u_x, u_y) bilinearly interpolated from the packed grid ``[ny, nx, 4]``."""
     i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
