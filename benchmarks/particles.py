@@ -50,7 +50,8 @@ def taichi_case(config, geometry, flow, n_envs: int,
                                 dtype=torch.int32)
         engine.advance(actions, 50)
 
-    rate, cores = measure(call, n_envs * engine.n_particles * 50, calls)
+    # best of 10 short repeats (~0.4 s each): this shared machine has slow phases of seconds
+    rate, cores = measure(call, n_envs * engine.n_particles * 50, calls, repeats=10)
     return rate, cores, engine
 
 
