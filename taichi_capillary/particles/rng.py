@@ -1,11 +1,12 @@
 """Counter-based random numbers: Philox-4x32-10 as Taichi functions, with a NumPy twin.
 
 A draw is a pure function of a 128-bit counter and a 64-bit key, so the noise of particle ``p``
-of environment ``e`` at step ``s`` is the same however the work is split across threads, kernel
-launches or ``advance`` calls (SPEC section 5). The engine uses
+of an environment at step ``s`` depends only on the environment's seed, and is the same however
+the work is split across threads, kernel launches or ``advance`` calls (SPEC section 5). The
+engine uses
 
-* counter = (step low 32 bits, step high 32 bits, particle index, environment index),
-* key = (seed low 32 bits, (seed high 32 bits) XOR stream tag),
+* counter = (step low 32 bits, step high 32 bits, particle index, 0),
+* key = (the environment's seed low 32 bits, (seed high 32 bits) XOR stream tag),
 
 with one stream tag per purpose (dynamics, initial placement), so streams never overlap.
 
