@@ -132,23 +132,7 @@ def sample_wall_and_flow(grid: ti.template(), normal: ti.template(), x_um, y_um,
 
     Returns ``(d, n_x, n_y, u_x, u_y)``. Both grids must have the same ``[ny, nx]``.
     """
-    i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
-                                            periodic_x)
-    w00 = (1.0 - t_x) * (1.0 - t_y)
-    w10 = t_x * (1.0 - t_y)
-    w01 = (1.0 - t_x) * t_y
-    w11 = t_x * t_y
-    d = (w00 * grid[j0, i0, 0] + w10 * grid[j0, i1, 0]
-         + w01 * grid[j1, i0, 0] + w11 * grid[j1, i1, 0])
-    ux = (w00 * grid[j0, i0, 1] + w10 * grid[j0, i1, 1]
-          + w01 * grid[j1, i0, 1] + w11 * grid[j1, i1, 1])
-    uy = (w00 * grid[j0, i0, 2] + w10 * grid[j0, i1, 2]
-          + w01 * grid[j1, i0, 2] + w11 * grid[j1, i1, 2])
-    nx = (w00 * normal[j0, i0, 0] + w10 * normal[j0, i1, 0]
-          + w01 * normal[j1, i0, 0] + w11 * normal[j1, i1, 0])
-    ny = (w00 * normal[j0, i0, 1] + w10 * normal[j0, i1, 1]
-          + w01 * normal[j1, i0, 1] + w11 * normal[j1, i1, 1])
-    return d, nx, ny, ux, uy
+    return sample_wall_and_flow_within(grid, normal, x_um, y_um, inv_dx, periodic_x, 3.0e38)
 
 
 @ti.func
