@@ -242,6 +242,14 @@ def fluid_fraction(mask: np.ndarray | Geometry) -> float:
     return float(_as_mask(mask).mean())
 
 
+def mask_digest(mask: np.ndarray | Geometry) -> str:
+    """Content hash of a mask as uint8: stored in checkpoints, compared before deployment."""
+    from taichi_capillary.io import array_digest
+
+    array = mask.mask if isinstance(mask, Geometry) else mask
+    return array_digest(np.asarray(array).astype(np.uint8))
+
+
 def _fill_wall_specks(fluid: np.ndarray, max_px: int) -> tuple[np.ndarray, int, int]:
     """Fill wall islands of at most ``max_px`` pixels that do not touch the x edges."""
     if max_px <= 0:

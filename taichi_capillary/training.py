@@ -32,7 +32,8 @@ from rl import PopulationActorCritic, PPOConfig, Rollout, make_optimiser, ppo_up
 from rl.sampling import ACTION_STREAM, SHUFFLE_STREAM, derive_seed, member_generators
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
-from taichi_capillary.io import array_digest, atomic_path, code_version, write_json
+from taichi_capillary.geometry import mask_digest
+from taichi_capillary.io import atomic_path, code_version, write_json
 from taichi_capillary.scene import Scene, SceneConfig
 
 METRIC_FIELDS = (
@@ -228,7 +229,7 @@ class Trainer:
                    "member": member, "seed": self.seeds[member],
                    "episode": self._best_episode[member], "reward": reward,
                    "config": to_dict(self.config), "geometry": self.scene.geometry.name,
-                   "geometry_hash": array_digest(self.scene.geometry.mask.astype(np.uint8)),
+                   "geometry_hash": mask_digest(self.scene.geometry),
                    "code_version": code_version()}
         with atomic_path(path) as tmp:
             torch.save(payload, tmp)

@@ -10,9 +10,10 @@ import torch
 from rl import PopulationActorCritic
 from taichi_capillary.config import ConfigError, to_dict
 from taichi_capillary.deployment.policies import RandomPolicy, RunAndRotatePolicy
-from taichi_capillary.deployment.runner import DeployConfig, check_transfer, mask_hash
+from taichi_capillary.deployment.runner import DeployConfig, check_transfer
 from taichi_capillary.deployment.service import deploy_groups
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
+from taichi_capillary.geometry import mask_digest
 from taichi_capillary.training import TrainConfig
 
 
@@ -62,7 +63,7 @@ def _payload(geometry) -> dict:
     model = PopulationActorCritic(population=1, observation_dim=1, n_actions=4, seeds=[1])
     return {"state_dict": model.member_state_dict(0), "member": 0, "seed": 1,
             "config": to_dict(TrainConfig()), "geometry": "default",
-            "geometry_hash": mask_hash(geometry.mask)}
+            "geometry_hash": mask_digest(geometry)}
 
 
 def test_mismatched_checkpoint_is_refused_unless_transfer(default_scene) -> None:

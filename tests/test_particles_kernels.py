@@ -177,10 +177,10 @@ def test_signed_distance_is_periodic_in_y():
 def _lookup_kernel(grid: ti.types.ndarray(dtype=ti.f32, ndim=3),
                    normal: ti.types.ndarray(dtype=ti.f32, ndim=3),
                    points: ti.types.ndarray(dtype=ti.f32, ndim=2), inv_dx: ti.f32,
-                   periodic_x: ti.i32, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
+                   periodic_x: ti.i32, reach: ti.f32, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
     for p in range(points.shape[0]):
-        d, nx, ny, ux, uy = walls.sample_wall_and_flow(grid, normal, points[p, 0], points[p, 1],
-                                                       inv_dx, periodic_x)
+        d, nx, ny, ux, uy = walls.sample_wall_and_flow_within(
+            grid, normal, points[p, 0], points[p, 1], inv_dx, periodic_x, reach)
         out[p, 0] = d
         out[p, 1] = ux
         out[p, 2] = uy
@@ -198,28 +198,13 @@ def test_fused_lookup_matches_numpy_twin_and_shared_sampler(taichi_cpu, periodic
                       -1).astype(np.float32)
     points[:4] = [[0.0, 0.0], [nx * dx - 1e-4, ny * dx - 1e-4], [0.1, 11.4], [8.4, 0.05]]
     out = np.zeros((points.shape[0], 5), dtype=np.float32)
-    _lookup_kernel(grid, normal, points, 1 / dx, periodic_x, out)
+    _lookup_kernel(grid, normal, points, 1 / dx, periodic_x, 3.0e38, out)  # normal everywhere
     expected = walls.sample_grid_numpy(np.concatenate([grid[..., :3], normal], -1),
                                        points[:, 0], points[:, 1], dx, bool(periodic_x))
     np.testing.assert_allclose(out, expected, atol=2e-5)
     if not periodic_x:  # same convention as the project's shared sampler
         shared = bilinear_periodic_y_numpy(grid[..., :3], points[:, 0], points[:, 1], dx)
         np.testing.assert_allclose(out[:, :3], shared, atol=2e-5)
-
-
-@ti.kernel
-def _lookup_within_kernel(grid: ti.types.ndarray(dtype=ti.f32, ndim=3),
-                          normal: ti.types.ndarray(dtype=ti.f32, ndim=3),
-                          points: ti.types.ndarray(dtype=ti.f32, ndim=2), inv_dx: ti.f32,
-                          reach: ti.f32, out: ti.types.ndarray(dtype=ti.f32, ndim=2)):
-    for p in range(points.shape[0]):
-        d, nx, ny, ux, uy = walls.sample_wall_and_flow_within(
-            grid, normal, points[p, 0], points[p, 1], inv_dx, 0, reach)
-        out[p, 0] = d
-        out[p, 1] = ux
-        out[p, 2] = uy
-        out[p, 3] = nx
-        out[p, 4] = ny
 
 
 def test_lookup_within_reach_reads_the_normal_only_near_walls(taichi_cpu):
@@ -230,7 +215,7 @@ def test_lookup_within_reach_reads_the_normal_only_near_walls(taichi_cpu):
     points = np.stack([generator.uniform(0, nx * dx, 3000), generator.uniform(0, ny * dx, 3000)],
                       -1).astype(np.float32)
     out = np.zeros((points.shape[0], 5), dtype=np.float32)
-    _lookup_within_kernel(grid, normal, points, 1 / dx, reach, out)
+    _lookup_kernel(grid, normal, points, 1 / dx, 0, reach, out)
     expected = walls.sample_grid_numpy(np.concatenate([grid[..., :3], normal], -1),
                                        points[:, 0], points[:, 1], dx, False)
     np.testing.assert_allclose(out[:, :3], expected[:, :3], atol=2e-5)

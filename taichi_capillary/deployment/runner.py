@@ -12,7 +12,8 @@ import torch
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.deployment.metrics import MetricsConfig, deployment_metrics
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
-from taichi_capillary.io import array_digest, atomic_h5, code_version, write_json
+from taichi_capillary.geometry import mask_digest
+from taichi_capillary.io import atomic_h5, code_version, write_json
 from taichi_capillary.scene import Scene
 
 
@@ -52,17 +53,12 @@ class DeployConfig:
                 f"(record_every_s = {self.record_every_s})")
 
 
-def mask_hash(mask: np.ndarray) -> str:
-    """The geometry digest stored in checkpoints."""
-    return array_digest(np.asarray(mask).astype(np.uint8))
-
-
 def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geometry: Any,
                    transfer: bool) -> None:
     """Refuse checkpoints trained for other robots or another geometry unless ``transfer``."""
     if transfer:
         return
-    geometry_hash = mask_hash(geometry.mask)
+    geometry_hash = mask_digest(geometry)
     for payload in payloads:
         trained = payload["config"]["task"]
         problems = []

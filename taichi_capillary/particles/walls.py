@@ -126,21 +126,14 @@ def grid_stencil(x_um, y_um, inv_dx, nx, ny, periodic_x):
 
 
 @ti.func
-def sample_wall_and_flow(grid: ti.template(), normal: ti.template(), x_um, y_um, inv_dx,
-                         periodic_x):
-    """Signed distance, wall normal and flow at (x_um, y_um) from one stencil.
-
-    Returns ``(d, n_x, n_y, u_x, u_y)``. Both grids must have the same ``[ny, nx]``.
-    """
-    return sample_wall_and_flow_within(grid, normal, x_um, y_um, inv_dx, periodic_x, 3.0e38)
-
-
-@ti.func
 def sample_wall_and_flow_within(grid: ti.template(), normal: ti.template(), x_um, y_um, inv_dx,
                                 periodic_x, reach):
-    """``sample_wall_and_flow``, but the normal is read only where d < ``reach`` and is
-    (0, 0) elsewhere: the kernels need it only for the wall force (d < radius) and the
-    push-back (d < a fraction of the radius), and most particles are farther from a wall."""
+    """Signed distance, wall normal and flow at (x_um, y_um) from one stencil:
+    ``(d, n_x, n_y, u_x, u_y)``. Both grids must have the same ``[ny, nx]``.
+
+    The normal is read only where d < ``reach`` and is (0, 0) elsewhere: the kernels need it
+    only for the wall force (d < radius) and the push-back (d < a fraction of the radius),
+    and most particles are farther from a wall."""
     i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
                                             periodic_x)
     w00 = (1.0 - t_x) * (1.0 - t_y)
