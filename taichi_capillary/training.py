@@ -28,7 +28,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from rl import PopulationActorCritic, PPOConfig, Rollout, make_optimiser, ppo_update
+from rl import (
+    INITIALISATIONS,
+    PopulationActorCritic,
+    PopulationObservationNormaliser,
+    PPOConfig,
+    Rollout,
+    make_optimiser,
+    ppo_update,
+)
 from rl.sampling import ACTION_STREAM, SHUFFLE_STREAM, derive_seed, member_generators
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
@@ -70,6 +78,18 @@ class TrainConfig:
     ``benchmarks/training.py``). ``[ppo] epochs = 20, minibatches = 1`` restores SwarmRL's."""
     hidden: tuple[int, ...] = (128, 128)
     """Hidden layer widths of the actor and of the critic (paper: 2 x 128 ReLU)."""
+    initialisation: str = "orthogonal"
+    """Weight initialisation of the networks: "orthogonal" (gain sqrt 2, 0.01 actor head; the
+    CleanRL/SB3 default) or "lecun_normal" (the flax default of the SwarmRL code the paper
+    trained with); see ``rl.networks.INITIALISATIONS``."""
+    observation_normalisation: bool = False
+    """Normalise observations with each member's running mean and variance before the networks
+    see them (``rl.PopulationObservationNormaliser``; statistics of every observation the member
+    acted on, updated before each decision). The paper feeds raw observations (False). The
+    statistics are saved in the resume state and in every member checkpoint, and deployment
+    applies them frozen."""
+    observation_clip: float = 10.0
+    """With ``observation_normalisation``: normalised observations are clamped to ±this."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Geometry, flow and chemical field."""
 
@@ -78,6 +98,9 @@ class TrainConfig:
         require(self.episodes >= 1, "episodes must be at least 1")
         require(self.envs_per_member >= 1, "envs_per_member must be at least 1")
         require(self.checkpoint_every_episodes >= 1, "checkpoint_every_episodes must be >= 1")
+        require(self.initialisation in INITIALISATIONS,
+                f"initialisation must be one of {INITIALISATIONS}, not {self.initialisation!r}")
+        require(self.observation_clip > 0, "observation_clip must be positive")
 
     def member_seeds(self) -> list[int]:
         return [derive_seed(self.seed, self.first_member + k) for k in range(self.population)]
@@ -118,7 +141,11 @@ class Trainer:
         self.env.set_parameters(seeds=torch.cat(env_seed_rows))
         self.model = PopulationActorCritic(population=population, observation_dim=1,
                                            n_actions=self.env.n_actions,
-                                           hidden=config.hidden, seeds=self.seeds, device=device)
+                                           hidden=config.hidden, seeds=self.seeds,
+                                           initialisation=config.initialisation, device=device)
+        self.normaliser = (PopulationObservationNormaliser(
+            population, observation_dim=1, clip=config.observation_clip, device=device)
+            if config.observation_normalisation else None)
         self.optimiser = make_optimiser(self.model, config.ppo)
         # One random stream per member: member k acts and shuffles exactly as a population of
         # one with its seed would (see tests/test_training.py).
@@ -126,6 +153,7 @@ class Trainer:
         self.update_generators = member_generators(self.seeds, SHUFFLE_STREAM, device)
         self.best = torch.full((population,), -float("inf"), dtype=torch.float64)
         self.best_states: list[dict[str, torch.Tensor] | None] = [None] * population
+        self.best_normalisers: list[dict[str, Any] | None] = [None] * population
         self.episode = 0
         self.observation: torch.Tensor | None = None
         self._best_episode: dict[int, int | None] = {}
@@ -186,13 +214,15 @@ class Trainer:
             "best_episodes": [self._best_episode.get(k) for k in range(self.config.population)],
             "action_generators": [g.get_state() for g in self.action_generators],
             "update_generators": [g.get_state() for g in self.update_generators],
+            "normaliser": None if self.normaliser is None else self.normaliser.state_dict(),
+            "best_normalisers": self.best_normalisers,
         }
         self.state_path.parent.mkdir(parents=True, exist_ok=True)
         with atomic_path(self.state_path) as tmp:
             torch.save(state, tmp)
 
     def _load_state(self) -> None:
-        state = torch.load(self.state_path, map_location=self.device, weights_only=False)
+        state = read_train_state(self.state_path, self.device)
         self.episode = int(state["episode"])
         self.model.load_state_dict(state["model"])
         self.optimiser.load_state_dict(state["optimiser"])
@@ -200,6 +230,9 @@ class Trainer:
         self.observation = state["observation"]
         self.best = state["best"]
         self.best_states = state["best_states"]
+        if self.normaliser is not None:
+            self.normaliser.load_state_dict(state["normaliser"])
+        self.best_normalisers = state["best_normalisers"]
         for generator, saved in zip(self.action_generators, state["action_generators"],
                                     strict=True):
             generator.set_state(saved)
@@ -216,11 +249,22 @@ class Trainer:
             else:
                 (self.out / "checkpoints" / f"member_{member:03d}.pt").unlink(missing_ok=True)
 
-    def _save_member(self, member: int, reward: float) -> None:
+    def _snapshot_member(self, member: int) -> None:
+        """Keep member ``member``'s current parameters (and observation statistics) as its
+        best so far; called before the update, so they are the ones that just acted."""
         self.best_states[member] = {k: v.detach().clone()
                                     for k, v in self.model.member_state_dict(member).items()}
+        self.best_normalisers[member] = self._normaliser_record(member)
         self._best_episode[member] = self.episode
-        self._write_member(member, reward)
+
+    def _normaliser_record(self, member: int) -> dict[str, Any] | None:
+        """Member ``member``'s frozen observation statistics as stored in its checkpoint."""
+        if self.normaliser is None:
+            return None
+        stats = self.normaliser.member_state_dict(member)
+        return {"count": float(stats["count"]), "mean": stats["mean"].tolist(),
+                "variance": stats["variance"].tolist(), "clip": self.normaliser.clip,
+                "eps": self.normaliser.eps}
 
     def _write_member(self, member: int, reward: float) -> None:
         path = self.out / "checkpoints" / f"member_{member:03d}.pt"
@@ -228,6 +272,7 @@ class Trainer:
         payload = {"state_dict": {k: v.cpu() for k, v in self.best_states[member].items()},
                    "member": member, "seed": self.seeds[member],
                    "episode": self._best_episode[member], "reward": reward,
+                   "observation_normaliser": self.best_normalisers[member],
                    "config": to_dict(self.config), "geometry": self.scene.geometry.name,
                    "geometry_hash": mask_digest(self.scene.geometry),
                    "code_version": code_version()}
@@ -236,7 +281,31 @@ class Trainer:
 
     # -- the loop ---------------------------------------------------------------------------
     def run_episode(self) -> dict[str, torch.Tensor]:
-        """Collect one episode for every member, then update every member once."""
+        """Collect one episode for every member, keep the improving members' parameters as
+        their best checkpoints (the parameters that acted in this episode), then update every
+        member once."""
+        rollout, result = self.collect_episode()
+        improved = result["reward"] > self.best
+        self.best = torch.where(improved, result["reward"], self.best)
+        for member in torch.nonzero(improved).flatten().tolist():
+            self._snapshot_member(member)
+            self._write_member(member, float(result["reward"][member]))
+        tic = time.perf_counter()
+        metrics = ppo_update(self.model, self.optimiser, rollout, self.config.ppo,
+                             self.update_generators)
+        result["learning_s"] += time.perf_counter() - tic
+        return {**result, **{k: v.detach().cpu() for k, v in metrics.items()}}
+
+    def _network_input(self, observation: torch.Tensor, update: bool) -> torch.Tensor:
+        """Observations [P, agents, 1] as the networks see them (normalised if asked for)."""
+        if self.normaliser is None:
+            return observation
+        if update:
+            self.normaliser.update(observation)
+        return self.normaliser(observation)
+
+    def collect_episode(self) -> tuple[Rollout, dict[str, torch.Tensor]]:
+        """Run one episode of every member with the current policies (no learning)."""
         config, env = self.config, self.env
         population = config.population
         steps = config.task.decisions_per_episode
@@ -246,7 +315,8 @@ class Trainer:
         simulation = learning = 0.0
         for _ in range(steps):
             tic = time.perf_counter()
-            member_obs = self.observation.reshape(population, agents, 1)
+            member_obs = self._network_input(
+                self.observation.reshape(population, agents, 1), update=True)
             with torch.no_grad():
                 action, log_prob, value = self.model.act(member_obs, self.action_generators)
             toc = time.perf_counter()
@@ -264,18 +334,17 @@ class Trainer:
         final = info.get("final_observation", self.observation)
         tic = time.perf_counter()
         with torch.no_grad():
-            last_value = self.model.critic(final.reshape(population, agents, 1))
+            last_value = self.model.critic(
+                self._network_input(final.reshape(population, agents, 1), update=False))
         rollout = Rollout(observations=torch.stack(observations, 1),
                           actions=torch.stack(actions, 1), log_probs=torch.stack(log_probs, 1),
                           rewards=torch.stack(rewards, 1), values=torch.stack(values, 1),
                           last_value=last_value)
-        metrics = ppo_update(self.model, self.optimiser, rollout, config.ppo,
-                             self.update_generators)
         learning += time.perf_counter() - tic
         episode_reward = rollout.rewards.sum(dim=(1, 2)).double() / config.envs_per_member
-        return {"reward": episode_reward.cpu(), "resets": resets,
-                "simulation_s": torch.tensor(simulation), "learning_s": torch.tensor(learning),
-                **{k: v.detach().cpu() for k, v in metrics.items()}}
+        return rollout, {"reward": episode_reward.cpu(), "resets": resets,
+                         "simulation_s": torch.tensor(simulation),
+                         "learning_s": torch.tensor(learning)}
 
     def train(self, progress: bool = True, stop_after_episodes: int | None = None) -> Path:
         """Run until all episodes are done (or ``stop_after_episodes`` more, for tests)."""
@@ -291,10 +360,6 @@ class Trainer:
             writer = csv.DictWriter(handle, fieldnames=METRIC_FIELDS)
             while self.episode < end:
                 result = self.run_episode()
-                improved = result["reward"] > self.best
-                self.best = torch.where(improved, result["reward"], self.best)
-                for member in torch.nonzero(improved).flatten().tolist():
-                    self._save_member(member, float(result["reward"][member]))
                 writer.writerows(self._rows(result))
                 handle.flush()
                 self.episode += 1
@@ -324,6 +389,22 @@ class Trainer:
                 row[key] = float(result[key][member]) if key in result else float("nan")
             rows.append(row)
         return rows
+
+
+def read_train_state(path: str | Path, device: str | torch.device) -> dict[str, Any]:
+    """A resume state file, loaded on the CPU, with only what the trainer uses on ``device``
+    moved there (the last observation).
+
+    Everything else stays on the CPU: ``torch.Generator.set_state`` takes only a CPU
+    ByteTensor (also for CUDA generators), the best rewards are compared with rewards the
+    trainer brings to the CPU, and ``load_state_dict`` moves model, optimiser, normaliser
+    and engine tensors to their own devices.
+    """
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    state["observation"] = state["observation"].to(device)
+    state.setdefault("normaliser", None)
+    state.setdefault("best_normalisers", [None] * len(state["best_states"]))
+    return state
 
 
 def read_metrics(run: str | Path) -> dict[str, np.ndarray]:

@@ -28,6 +28,13 @@ def register(subparsers) -> None:
     parser.add_argument("--population", type=int, help="independent trainings (default 30)")
     parser.add_argument("--episodes", type=int, help="episodes per training (default 10000)")
     parser.add_argument("--seed", type=int, help="root seed (default 0)")
+    parser.add_argument("--normalise-observations", action="store_true", default=None,
+                        help="normalise observations with each member's running mean and "
+                             "variance (saved in checkpoints, applied at deployment; the paper "
+                             "feeds raw observations)")
+    parser.add_argument("--initialisation", choices=["orthogonal", "lecun_normal"],
+                        help="network weight initialisation (default orthogonal; lecun_normal "
+                             "is the flax default of the paper's SwarmRL code)")
     parser.add_argument("--geometry", help="'default' or a binarised image (default: default)")
     parser.add_argument("--flow",
                         help="flow.h5 from 'capillary lbm solve' (default: solved, cached)")
@@ -60,7 +67,9 @@ def resolve_config(args: argparse.Namespace):
     if args.flow is not None:
         scene["flow"] = args.flow
     return from_mapping(TrainConfig, {**values, "task": task, "scene": scene},
-                        population=args.population, episodes=args.episodes, seed=args.seed)
+                        population=args.population, episodes=args.episodes, seed=args.seed,
+                        observation_normalisation=args.normalise_observations,
+                        initialisation=args.initialisation)
 
 
 def run(args: argparse.Namespace) -> int:
