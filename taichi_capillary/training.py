@@ -18,9 +18,11 @@ the same), so the history stays continuous and nothing that was checkpointed is 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import platform
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,17 +40,42 @@ from rl import (
     ppo_update,
 )
 from rl.sampling import ACTION_STREAM, SHUFFLE_STREAM, derive_seed, member_generators
-from taichi_capillary.config import ConfigError, require, to_dict
+from taichi_capillary.config import ConfigError, from_mapping, require, to_dict
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
 from taichi_capillary.geometry import mask_digest
 from taichi_capillary.io import atomic_path, code_version, write_json
 from taichi_capillary.scene import Scene, SceneConfig
 
 METRIC_FIELDS = (
-    "episode", "member", "reward", "reward_per_robot", "best_reward", "policy_loss",
-    "value_loss", "entropy", "approx_kl", "clip_fraction", "explained_variance",
-    "system_resets", "simulation_s", "learning_s",
+    "episode", "member", "radius_um", "speed_bl_per_s", "reward", "reward_per_robot",
+    "best_reward", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+    "explained_variance", "system_resets", "simulation_s", "learning_s",
 )
+
+
+@dataclass(frozen=True)
+class Member:
+    """One training of a population: its robots and its seed (a point of a sweep and a
+    replicate). Member k of a mixed population runs exactly as a population of one with the
+    same member would."""
+
+    radius_um: float
+    """Robot radius a."""
+    speed_bl_per_s: float
+    """Swim speed in body lengths (2a) per second."""
+    seed: int
+    """The member's own seed (networks, action sampling, minibatches, environments)."""
+    flow_scale: float | None = None
+    """Mean flow speed as a fraction of the swim speed; None takes the task's."""
+
+    def __post_init__(self) -> None:
+        require(self.radius_um > 0, f"member radius_um must be positive, got {self.radius_um}")
+        require(self.speed_bl_per_s >= 0,
+                f"member speed_bl_per_s must be non-negative, got {self.speed_bl_per_s}")
+        require(isinstance(self.seed, int) and 0 <= self.seed < 2**63,
+                f"member seed must be an integer in [0, 2^63), got {self.seed!r}")
+        require(self.flow_scale is None or self.flow_scale >= 0,
+                "member flow_scale must be non-negative")
 
 
 @dataclass(frozen=True)
@@ -70,6 +97,11 @@ class TrainConfig:
     a run with ``first_member = k, population = 1`` repeats member k of a larger population."""
     task: ChemotaxisConfig = field(default_factory=ChemotaxisConfig)
     """The chemotaxis task (robot size, speed, rewards, reset rules)."""
+    members: tuple[Member, ...] = ()
+    """Explicit members, which may differ in radius, speed and flow scale (a mixed population,
+    e.g. a shard of a phase-diagram sweep); ``population`` must equal their number, and
+    ``seed`` and ``first_member`` are not used. Empty: ``population`` members with the task's
+    robots and seeds derived from (seed, first_member + k)."""
     ppo: PPOConfig = field(default_factory=lambda: PPOConfig(epochs=4, minibatches=4))
     """PPO hyper-parameters. Default: 4 epochs of 4 minibatches (16 Adam steps of 100 samples
     per member and episode) instead of SwarmRL's 20 full-batch epochs (20 steps of 400): about
@@ -101,14 +133,43 @@ class TrainConfig:
         require(self.initialisation in INITIALISATIONS,
                 f"initialisation must be one of {INITIALISATIONS}, not {self.initialisation!r}")
         require(self.observation_clip > 0, "observation_clip must be positive")
+        members = tuple(from_mapping(Member, m) if isinstance(m, Mapping) else m
+                        for m in self.members)
+        require(all(isinstance(m, Member) for m in members),
+                "members must be Member values or mappings with radius_um, speed_bl_per_s, seed")
+        object.__setattr__(self, "members", members)
+        require(not members or self.population == len(members),
+                f"population ({self.population}) must equal the number of members "
+                f"({len(members)}) when members are listed")
+
+    def resolved_members(self) -> tuple[Member, ...]:
+        """Every member with its robots and seed (explicit, or derived from the task and seed)."""
+        if self.members:
+            return self.members
+        return tuple(Member(self.task.radius_um, self.task.speed_bl_per_s,
+                            derive_seed(self.seed, self.first_member + k), self.task.flow_scale)
+                     for k in range(self.population))
 
     def member_seeds(self) -> list[int]:
-        return [derive_seed(self.seed, self.first_member + k) for k in range(self.population)]
+        return [m.seed for m in self.resolved_members()]
+
+    def member_task(self, member: int) -> ChemotaxisConfig:
+        """The task of member ``member`` (its robots' radius, speed and flow scale)."""
+        m = self.resolved_members()[member]
+        return dataclasses.replace(
+            self.task, radius_um=m.radius_um, speed_bl_per_s=m.speed_bl_per_s,
+            flow_scale=self.task.flow_scale if m.flow_scale is None else m.flow_scale)
+
+    def member_config(self, member: int) -> TrainConfig:
+        """A population of one that trains exactly as member ``member`` of this one."""
+        m = self.resolved_members()[member]
+        task = self.member_task(member)
+        return dataclasses.replace(self, population=1, first_member=0, task=task,
+                                   members=(dataclasses.replace(m, flow_scale=task.flow_scale),))
 
 
 def make_engine(scene: Scene, task: ChemotaxisConfig, n_envs: int, device: str) -> Any:
     """The particle engine for ``n_envs`` chemotaxis environments in ``scene``."""
-    from taichi_capillary.config import from_mapping
     from taichi_capillary.particles import ParticleEngine, SystemConfig
 
     system = from_mapping(SystemConfig, dict(task.system), n_robots=task.n_robots)
@@ -138,7 +199,16 @@ class Trainer:
         engine = make_engine(scene, config.task, self.n_envs, device)
         self.env = ChemotaxisEnv(engine, config.task, scene.geometry.height_um)
         env_seed_rows = [env_seeds(s, per_member) for s in self.seeds]
-        self.env.set_parameters(seeds=torch.cat(env_seed_rows))
+        tasks = [config.member_task(k) for k in range(population)]
+
+        def per_env(name: str) -> torch.Tensor:
+            values = torch.tensor([getattr(t, name) for t in tasks], dtype=torch.float64)
+            return values.repeat_interleave(per_member)
+
+        self.env.set_parameters(seeds=torch.cat(env_seed_rows), radius_um=per_env("radius_um"),
+                                speed_bl_per_s=per_env("speed_bl_per_s"),
+                                flow_scale=per_env("flow_scale"))
+        self.member_tasks = tasks
         self.model = PopulationActorCritic(population=population, observation_dim=1,
                                            n_actions=self.env.n_actions,
                                            hidden=config.hidden, seeds=self.seeds,
@@ -273,7 +343,9 @@ class Trainer:
                    "member": member, "seed": self.seeds[member],
                    "episode": self._best_episode[member], "reward": reward,
                    "observation_normaliser": self.best_normalisers[member],
-                   "config": to_dict(self.config), "geometry": self.scene.geometry.name,
+                   "config": to_dict(self.config.member_config(member)),
+                   "population_config": to_dict(self.config),
+                   "geometry": self.scene.geometry.name,
                    "geometry_hash": mask_digest(self.scene.geometry),
                    "code_version": code_version()}
         with atomic_path(path) as tmp:
@@ -378,6 +450,8 @@ class Trainer:
         rows = []
         for member in range(self.config.population):
             row = {"episode": self.episode, "member": member,
+                   "radius_um": self.member_tasks[member].radius_um,
+                   "speed_bl_per_s": self.member_tasks[member].speed_bl_per_s,
                    "reward": float(result["reward"][member]),
                    "reward_per_robot": float(result["reward"][member]) / robots,
                    "best_reward": float(self.best[member]),

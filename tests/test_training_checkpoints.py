@@ -223,3 +223,45 @@ def test_train_flags_switch_normalisation_and_initialisation(tmp_path) -> None:
                                               "--initialisation", "lecun_normal",
                                               "--out", str(tmp_path)]))
     assert (flags.observation_normalisation, flags.initialisation) == (True, "lecun_normal")
+
+
+def test_member_of_a_mixed_population_equals_a_population_of_one(default_scene,
+                                                                 tmp_path) -> None:
+    from taichi_capillary.training import Member, read_metrics
+
+    members = (Member(1.4, 2.5, seed=11), Member(2.2, 4.0, seed=12, flow_scale=0.2),
+               Member(0.9, 1.0, seed=13))
+    mixed = _config(population=3, members=members, episodes=3)
+    Trainer(mixed, tmp_path / "mixed", default_scene).train(progress=False)
+    alone = mixed.member_config(1)
+    assert alone.population == 1 and alone.task.radius_um == 2.2
+    assert alone.task.flow_scale == 0.2
+    Trainer(alone, tmp_path / "alone", default_scene).train(progress=False)
+    together, single = read_metrics(tmp_path / "mixed"), read_metrics(tmp_path / "alone")
+    np.testing.assert_array_equal(together["radius_um"][:, 1], 2.2)
+    np.testing.assert_array_equal(together["speed_bl_per_s"][:, 2], 1.0)
+    assert np.ptp(together["reward"][:, 1]) > 0, "a constant reward cannot tell members apart"
+    np.testing.assert_allclose(single["reward"][:, 0], together["reward"][:, 1], rtol=1e-4)
+    np.testing.assert_allclose(single["entropy"][:, 0], together["entropy"][:, 1], rtol=1e-4)
+    # The members really differ: another member's rewards are not these.
+    assert not np.allclose(together["reward"][:, 0], together["reward"][:, 1], rtol=1e-2)
+    payload = _checkpoint(tmp_path / "mixed", 1)
+    assert payload["config"]["task"]["radius_um"] == 2.2
+    assert payload["config"]["task"]["speed_bl_per_s"] == 4.0
+    assert payload["seed"] == 12
+    reference = _checkpoint(tmp_path / "alone", 0)
+    for key, value in reference["state_dict"].items():
+        torch.testing.assert_close(payload["state_dict"][key], value, rtol=1e-4, atol=1e-6)
+
+
+def test_members_are_validated() -> None:
+    from taichi_capillary.training import Member
+
+    with pytest.raises(ConfigError, match="population"):
+        _config(population=2, members=(Member(1.4, 2.5, seed=1),))
+    with pytest.raises(ConfigError, match="radius_um"):
+        Member(-1.0, 2.5, seed=1)
+    config = _config(population=1, members=({"radius_um": 3.0, "speed_bl_per_s": 5,
+                                             "seed": 7},))
+    assert config.resolved_members() == (Member(3.0, 5.0, seed=7),)
+    assert config.member_task(0).radius_um == 3.0
