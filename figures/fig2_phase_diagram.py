@@ -1,0 +1,91 @@
+"""Figure 2: the phase diagram over robot radius x swim speed, with the Pe = 1 lines.
+
+Panels: a) success probability (colour; the cell's opacity is the success rate, the numbers
+are successes/members), b) cumulative training reward, c) equilibrium distance to the source,
+d) time to equilibrium. Reads DIR/phase_diagram.h5 of sweeps/phase_diagram.py (or of
+sweeps/transfer.py: then panel b is empty, nothing was trained).
+
+    python sweeps/phase_diagram.py --preset quick --out runs/quick
+    python figures/fig2_phase_diagram.py runs/quick --out fig2.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import h5py  # noqa: E402
+import numpy as np  # noqa: E402
+import style  # noqa: E402
+from matplotlib import pyplot as plt  # noqa: E402
+
+
+def read(folder: Path) -> dict[str, np.ndarray]:
+    path = folder / "phase_diagram.h5"
+    if not path.exists():
+        raise SystemExit(f"{path} does not exist: run sweeps/phase_diagram.py --out {folder}")
+    with h5py.File(path, "r") as handle:
+        return {name: handle[name][...] for name in handle}
+
+
+def draw(table: dict[str, np.ndarray], out: Path, title: str = "") -> None:
+    style.apply()
+    radii, speeds = table["radius_um"], table["speed_bl_per_s"]
+    panels = [("success_probability", "a) success probability", style.SEQUENTIAL, (0, 1)),
+              ("cumulative_reward", "b) cumulative training reward", style.SEQUENTIAL, None),
+              ("equilibrium_distance_um", "c) equilibrium distance (µm)", style.DIVERGING_FREE,
+               None),
+              ("time_to_equilibrium_s", "d) time to equilibrium (s)", style.DIVERGING_FREE,
+               None)]
+    fig, axes = plt.subplots(2, 2, figsize=(9.5, 8), layout="constrained")
+    for ax, (name, label, cmap, limits) in zip(axes.flat, panels, strict=True):
+        values = table[name].T  # rows: speeds
+        finite = np.isfinite(values)
+        vmin, vmax = limits or ((np.nanmin(values), np.nanmax(values)) if finite.any()
+                                else (0, 1))
+        image = ax.imshow(np.where(finite, values, np.nan), origin="lower", cmap=cmap,
+                          vmin=vmin, vmax=vmax, aspect="auto", interpolation="nearest")
+        if name == "success_probability":
+            alpha = np.clip(0.25 + 0.75 * np.nan_to_num(values), 0, 1)
+            image.set_alpha(alpha)
+            for i in range(len(radii)):
+                for j in range(len(speeds)):
+                    ax.text(i, j, f"{int(table['successes'][i, j])}/"
+                                  f"{int(table['members'][i, j])}",
+                            ha="center", va="center", fontsize=7,
+                            color="white" if values[j, i] < 0.5 else "black")
+        if not finite.any():
+            ax.text(0.5, 0.5, "not available", transform=ax.transAxes, ha="center")
+        flagged = table.get("flagged")
+        if flagged is not None:
+            for i, j in zip(*np.nonzero(flagged), strict=True):
+                ax.plot(i, j, marker="x", color="red", markersize=8)
+        style.grid_axes(ax, radii, speeds)
+        style.peclet_lines(ax, radii, speeds)
+        ax.set_xlim(-0.5, len(radii) - 0.5)
+        ax.set_ylim(-0.5, len(speeds) - 0.5)
+        ax.set_title(label)
+        fig.colorbar(image, ax=ax, shrink=0.85)
+    axes.flat[0].legend(loc="upper left", framealpha=0.6)
+    if title:
+        fig.suptitle(title)
+    style.save(fig, out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("folder", type=Path, help="sweep output folder DIR")
+    parser.add_argument("--out", type=Path, default=Path("fig2_phase_diagram.png"))
+    args = parser.parse_args()
+    table = read(args.folder)
+    members = int(np.max(table["members"]))
+    draw(table, args.out, f"{args.folder.name}: {members} members per point")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

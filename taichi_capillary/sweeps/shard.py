@@ -1,0 +1,138 @@
+"""One shard of a sweep: train a batched mixed population, deploy its members, record results.
+
+A shard's folder ``DIR/shards/shard_KKKK/`` holds
+
+    train/         an ordinary training run folder (resumable)
+    deploy/        summary.json and deploy.h5 of the members' deployment
+    progress.json  episodes done (read by the sweep's progress display)
+    result.json    one record per member: point, replicate, seed, cumulative training reward,
+                   deployment metrics and safety counters
+    COMPLETE       written last; a shard with it is skipped
+
+Running a shard again continues its training from the last resume state (``Trainer``) and
+repeats an interrupted deployment; a complete shard returns at once. The function takes only
+picklable arguments and returns the folder, so any executor (processes, Ray, SLURM) can run it.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taichi_capillary.io import atomic_path, code_version, write_json
+from taichi_capillary.sweeps.plan import SweepConfig
+
+COMPLETE = "COMPLETE"
+
+
+def shard_folder(out: str | os.PathLike[str], index: int) -> Path:
+    return Path(out) / "shards" / f"shard_{index:04d}"
+
+
+def shard_complete(out: str | os.PathLike[str], index: int) -> bool:
+    return (shard_folder(out, index) / COMPLETE).exists()
+
+
+def _configure_threads(arch: str, threads: int | None) -> str:
+    import torch
+
+    from taichi_capillary.runtime import init_taichi
+
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+        os.environ.setdefault("OMP_NUM_THREADS", str(threads))
+    return init_taichi(arch, threads=threads)
+
+
+def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
+              threads: int | None = None, arch: str = "cpu") -> str:
+    """Train, deploy and record shard ``index`` of ``sweep`` under ``out`` (idempotent)."""
+    from taichi_capillary.runtime import torch_device
+    from taichi_capillary.scene import build_scene
+    from taichi_capillary.training import Member, Trainer
+
+    folder = shard_folder(out, index)
+    if (folder / COMPLETE).exists():
+        return str(folder)
+    rows = sweep.shards()[index]
+    folder.mkdir(parents=True, exist_ok=True)
+    _configure_threads(arch, threads)
+    members = [Member(r["radius_um"], r["speed_bl_per_s"], seed=r["seed"]) for r in rows]
+    config = sweep.shard_config(members)
+    scene = build_scene(config.scene, arch=arch, progress=False)
+    device = torch_device()
+
+    def report(episodes: int, stage: str = "train") -> None:
+        if stage != "train" or episodes % 10 == 0 or episodes == sweep.episodes:
+            write_json(folder / "progress.json", {"stage": stage, "episodes": episodes,
+                                                  "of": sweep.episodes,
+                                                  "members": len(members)})
+
+    trainer = Trainer(config, folder / "train", scene, device=device)
+    trainer.train(progress=False, on_episode=report)
+    report(sweep.episodes, stage="deploy")
+    deployment = deploy_members(sweep, folder / "train", folder / "deploy", scene, device)
+    records = member_records(rows, folder / "train", deployment, sweep)
+    write_json(folder / "result.json", {"shard": index, "code_version": code_version(),
+                                        "members": records})
+    report(sweep.episodes, stage="done")
+    with atomic_path(folder / COMPLETE) as tmp:
+        tmp.write_text(f"{len(records)} members\n")
+    return str(folder)
+
+
+def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any,
+                   device: str) -> dict[str, Any]:
+    """Deploy every member's best checkpoint of ``run`` at its own radius and speed."""
+    from taichi_capillary.deployment.runner import DeployConfig
+    from taichi_capillary.deployment.service import (
+        deploy_groups,
+        learned_group,
+        run_checkpoints,
+    )
+
+    paths = run_checkpoints(run)
+    group, payloads = learned_group(paths, repeats=1, seed=sweep.seed, device=device)
+    tasks = [p["config"]["task"] for p in payloads]
+    config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
+                          record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
+                          task=sweep.task, trajectory_envs=0)
+    group["env_parameters"] = {name: [float(t[name]) for t in tasks]
+                               for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
+    return deploy_groups({"learned": group}, scene, config, device, out, progress=False)
+
+
+def member_records(rows: list[dict[str, Any]], run: Path, deployment: dict[str, Any],
+                   sweep: SweepConfig) -> list[dict[str, Any]]:
+    """Per-member results: plan entry, cumulative reward, deployment metrics and counters."""
+    from taichi_capillary.training import read_metrics
+
+    table = read_metrics(run)
+    policies = deployment["policies"]
+    records = []
+    for member, row in enumerate(rows):
+        entry = policies[f"member_{member:03d}"]
+        rewards = table["reward"][:, member]
+        records.append({
+            **row,
+            "cumulative_reward": float(np.nansum(rewards)),
+            "best_reward": float(np.nanmax(rewards)),
+            "success": bool(entry["success"]),
+            "robots_within_20um": float(entry["robots_within_20um"]),
+            "equilibrium_distance_um": float(entry["equilibrium_distance_um"]),
+            "time_to_equilibrium_s": float(entry["time_to_equilibrium_s"]),
+            "counters": dict(entry.get("counters", {})),
+            "robot_steps": int(round(sweep.deploy_duration_s / sweep_dt_s(sweep)))
+            * sweep.task.n_robots,
+        })
+    return records
+
+
+def sweep_dt_s(sweep: SweepConfig) -> float:
+    from taichi_capillary.config import from_mapping
+    from taichi_capillary.particles import SystemConfig
+
+    return float(from_mapping(SystemConfig, dict(sweep.task.system)).dt_s)
