@@ -1,4 +1,9 @@
-"""Taichi initialisation. Nothing in the package calls ``ti.init`` at import time."""
+"""Taichi initialisation. Nothing in the package calls ``ti.init`` at import time.
+
+``current_arch`` reads Taichi's live runtime, so a Taichi that the user initialised with a plain
+``ti.init`` is seen (and reused) as well as one from :func:`init_taichi`; the particle engine
+calls :func:`init_taichi` itself when it finds Taichi not initialised.
+"""
 
 from __future__ import annotations
 
@@ -26,19 +31,40 @@ def resolve_arch(arch: str) -> str:
     return arch
 
 
+def _running_arch() -> str | None:
+    """The arch of Taichi's live runtime in this process, however it was initialised
+    (``init_taichi`` or a plain ``ti.init``): "cpu" (x64 or arm64), "cuda", another Taichi
+    arch name (e.g. "vulkan"), or None when Taichi is not initialised."""
+    try:
+        from taichi.lang import impl
+
+        if impl.get_runtime().prog is None:
+            return None
+        arch = impl.current_cfg().arch
+    except Exception:  # noqa: BLE001 - a Taichi without these internals: trust init_taichi
+        return _state.get("arch")
+    if arch in (ti.x64, ti.arm64):
+        return "cpu"
+    if arch == ti.cuda:
+        return "cuda"
+    return str(getattr(arch, "name", arch))
+
+
 def init_taichi(arch: str = "auto", threads: int | None = None, debug: bool = False) -> str:
     """Initialise Taichi once per process and return the arch in use ("cpu" or "cuda").
 
-    A second call with the same arch (and no explicit thread count) is a no-op; asking for a
-    different arch or thread count after Taichi is initialised re-initialises it (all existing
-    fields are lost), which only tests should do.
+    A second call with the same arch (and no explicit thread count) is a no-op, also when the
+    user initialised Taichi with ``ti.init`` on that arch; asking for a different arch or
+    thread count after Taichi is initialised re-initialises it (all existing fields are lost),
+    which only tests should do.
     ``threads`` limits CPU threads (None: Taichi's default, all cores).
     """
     resolved = resolve_arch(arch)
+    running = _running_arch()
     key = f"{resolved}/{threads}/{debug}"
-    if _state.get("key") == key:
+    if running == resolved and _state.get("key") == key:
         return resolved
-    if _state.get("arch") == resolved and threads is None and not debug:
+    if running == resolved and threads is None and not debug:
         return resolved  # already running on this arch; re-initialising would drop all fields
     kwargs: dict = {"arch": ti.cuda if resolved == "cuda" else ti.cpu, "debug": debug,
                     "log_level": ti.WARN, "offline_cache": True}
@@ -63,10 +89,12 @@ def env_loop_spread(arch: str) -> int:
 
 
 def current_arch() -> str | None:
-    """The arch Taichi was initialised with by ``init_taichi``, or None."""
-    return _state.get("arch")
+    """The arch Taichi runs on in this process ("cpu" or "cuda"; another Taichi arch name if
+    the user chose one with ``ti.init``), whether ``init_taichi`` or a plain ``ti.init``
+    initialised it; None when Taichi is not initialised."""
+    return _running_arch()
 
 
 def torch_device() -> str:
     """The torch device matching Taichi's arch (tensors shared zero-copy must live there)."""
-    return "cuda" if _state.get("arch") == "cuda" else "cpu"
+    return "cuda" if current_arch() == "cuda" else "cpu"

@@ -131,6 +131,31 @@ def test_wall_force_is_minus_derivative_and_zero_beyond_radius(taichi_cpu):
     np.testing.assert_allclose(out[103:], held, rtol=1e-5)  # on/behind the wall: still pushes out
 
 
+def test_held_force_and_its_inverse_match_the_kernels_at_the_default_fraction(taichi_cpu):
+    from taichi_capillary.particles import SystemConfig
+
+    fraction = SystemConfig().force_extrapolation_fraction
+    cutoffs = np.array([6.0, 4.5, 3.0, 1.0])
+    held = forces.held_force_numpy(cutoffs, 1.0, fraction)
+    sigma = cutoffs * 2 ** (-1 / 6)
+    np.testing.assert_allclose(held * sigma, 24 / fraction * (2 * fraction**-12 - fraction**-6))
+    for cutoff, value in zip(cutoffs, held, strict=True):
+        pair = np.zeros((2, 2), dtype=np.float32)
+        r = (np.array([0.5, 0.99 * fraction]) * cutoff * 2 ** (-1 / 6)).astype(np.float32)
+        forces.evaluate_pair_force(r, np.zeros_like(r), cutoff, 1.0, fraction, pair)
+        np.testing.assert_allclose(-pair[:, 0], value, rtol=1e-5)
+        wall = np.zeros(2, dtype=np.float32)
+        forces.evaluate_wall_force(np.array([-0.2, 0.0], dtype=np.float32), cutoff, 1.0,
+                                   fraction, wall)
+        np.testing.assert_allclose(wall, forces.held_force_numpy(cutoff, 1.0, fraction),
+                                   rtol=1e-5)
+    # the inverse: the fraction of sigma at which the WCA force equals a given force
+    x = forces.fraction_for_force_numpy(held, cutoffs, 1.0)
+    np.testing.assert_allclose(x, fraction, rtol=1e-9)
+    x = forces.fraction_for_force_numpy(352.6, 6.0, 1.0)
+    assert forces.wca_force_magnitude_numpy(x * 6.0 * 2 ** (-1 / 6), 6.0) == pytest.approx(352.6)
+
+
 # ----------------------------------------------------------------------------------------------
 # Walls and grid lookups
 # ----------------------------------------------------------------------------------------------
@@ -199,9 +224,12 @@ def test_fused_lookup_matches_numpy_twin_and_shared_sampler(taichi_cpu, periodic
     points[:4] = [[0.0, 0.0], [nx * dx - 1e-4, ny * dx - 1e-4], [0.1, 11.4], [8.4, 0.05]]
     out = np.zeros((points.shape[0], 5), dtype=np.float32)
     _lookup_kernel(grid, normal, points, 1 / dx, periodic_x, 3.0e38, out)  # normal everywhere
-    expected = walls.sample_grid_numpy(np.concatenate([grid[..., :3], normal], -1),
-                                       points[:, 0], points[:, 1], dx, bool(periodic_x))
-    np.testing.assert_allclose(out, expected, atol=2e-5)
+    expected = walls.sample_grid_numpy(grid[..., :3], points[:, 0], points[:, 1], dx,
+                                       bool(periodic_x))
+    np.testing.assert_allclose(out[:, :3], expected, atol=2e-5)
+    expected_normal = walls.sample_normal_numpy(normal, points[:, 0], points[:, 1], dx,
+                                                bool(periodic_x))
+    np.testing.assert_allclose(out[:, 3:], expected_normal, atol=2e-5)
     if not periodic_x:  # same convention as the project's shared sampler
         shared = bilinear_periodic_y_numpy(grid[..., :3], points[:, 0], points[:, 1], dx)
         np.testing.assert_allclose(out[:, :3], shared, atol=2e-5)
@@ -216,12 +244,12 @@ def test_lookup_within_reach_reads_the_normal_only_near_walls(taichi_cpu):
                       -1).astype(np.float32)
     out = np.zeros((points.shape[0], 5), dtype=np.float32)
     _lookup_kernel(grid, normal, points, 1 / dx, 0, reach, out)
-    expected = walls.sample_grid_numpy(np.concatenate([grid[..., :3], normal], -1),
-                                       points[:, 0], points[:, 1], dx, False)
-    np.testing.assert_allclose(out[:, :3], expected[:, :3], atol=2e-5)
+    expected = walls.sample_grid_numpy(grid[..., :3], points[:, 0], points[:, 1], dx, False)
+    np.testing.assert_allclose(out[:, :3], expected, atol=2e-5)
     near = out[:, 0] < reach
     assert 0.2 < near.mean() < 0.8  # both cases are exercised
-    np.testing.assert_allclose(out[near, 3:], expected[near, 3:], atol=2e-5)
+    expected_normal = walls.sample_normal_numpy(normal, points[:, 0], points[:, 1], dx, False)
+    np.testing.assert_allclose(out[near, 3:], expected_normal[near], atol=2e-5)
     assert np.all(out[~near, 3:] == 0.0)
 
 
@@ -242,3 +270,42 @@ def test_torch_tensors_are_shared_zero_copy_by_kernels(taichi_cpu):
     pointer = out.data_ptr()
     _normal_kernel(words, out)
     assert out.data_ptr() == pointer and torch.all(out != 0)
+
+
+def _bifurcation_mask() -> np.ndarray:
+    """A channel split by a divider (its top is a bifurcation apex, convex wall corners) with a
+    bump from the left wall (concave fluid corners where it meets the wall)."""
+    mask = np.zeros((60, 50), dtype=np.uint8)
+    mask[:, 5:45] = 1
+    mask[0:30, 20:30] = 0  # divider: apex at y = 12 µm, x = 8 .. 12 µm
+    mask[40:50, 5:12] = 0  # bump: concave fluid corners at (2, 16) and (2, 20) µm
+    return mask
+
+
+@pytest.mark.parametrize("smoothing_px, shortest", [(0.0, 0.9), (1.0, 0.97)])
+def test_interpolated_wall_normal_has_unit_length_at_corners_and_apex(taichi_cpu, smoothing_px,
+                                                                       shortest):
+    dx, reach = 0.4, 1.5
+    mask = _bifurcation_mask()
+    sdf = walls.signed_distance_um(mask, dx)
+    normal = walls.wall_normal(sdf, dx, smoothing_px=smoothing_px).astype(np.float32)
+    grid = walls.packed_grids(sdf, None, mask.shape)
+    generator = np.random.default_rng(5)
+    corners = np.array([[8.0, 12.0], [12.0, 12.0], [2.0, 16.0], [2.0, 20.0], [4.8, 16.0],
+                        [4.8, 20.0]])
+    points = (corners[:, None, :] + generator.uniform(-1.5, 1.5, size=(6, 500, 2))).reshape(-1, 2)
+    points = points.astype(np.float32)
+    out = np.zeros((points.shape[0], 5), dtype=np.float32)
+    _lookup_kernel(grid, normal, points, 1 / dx, 0, reach, out)
+    near = (out[:, 0] < reach) & (out[:, 0] > -reach)
+    raw = walls.sample_grid_numpy(normal, points[:, 0], points[:, 1], dx, False)
+    raw_length = np.linalg.norm(raw, axis=-1)
+    assert near.sum() > 1000
+    print(f"shortest bilinear normal {raw_length[near].min():.3f}")
+    assert raw_length[near].min() < shortest  # plain bilinear interpolation shortens it here
+    length = np.linalg.norm(out[near, 3:], axis=-1)
+    np.testing.assert_allclose(length, 1.0, atol=2e-6)
+    # the NumPy twin (used by the reference step) renormalises the same way
+    twin = walls.sample_normal_numpy(normal, points[:, 0], points[:, 1], dx, False)
+    np.testing.assert_allclose(out[near, 3:], twin[near], atol=2e-6)
+    np.testing.assert_allclose(twin[near], raw[near] / raw_length[near, None], atol=1e-12)

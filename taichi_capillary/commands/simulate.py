@@ -7,8 +7,10 @@ wall-free box periodic in x and y (``--geometry open:W_UMxH_UM``, for free-space
 Output ``traj.h5``: ``time_s`` [frame]; ``position_um`` [frame, env, particle, 2] with y unwrapped
 (periodic crossings undone) and, in the open box, x unwrapped too (from frame-to-frame minimum
 images); ``orientation_rad`` [frame, env, particle]; ``radius_um`` [env, particle]; ``is_robot``
-[particle]; ``counters/<name>`` [env] safety counters; attributes ``config`` (JSON), ``domain``
-(JSON), ``counters`` (JSON totals), ``code_version``, ``seed``.
+[particle]; ``env_seed`` [env] the engine seed of each environment (derived from ``--seed`` as in
+training, so the environments are independent); ``counters/<name>`` [env] safety counters;
+attributes ``config`` (JSON), ``domain`` (JSON), ``counters`` (JSON totals), ``code_version``,
+``seed``.
 """
 
 import argparse
@@ -54,7 +56,9 @@ def register(subparsers) -> None:
     parser.add_argument("--dt-s", type=float, default=0.002, help="time step in s")
     parser.add_argument("--temperature-k", type=float, default=310.15, help="temperature in K")
     parser.add_argument("--viscosity-pa-s", type=float, default=0.89e-3, help="viscosity, Pa s")
-    parser.add_argument("--envs", type=int, default=1, help="independent environments")
+    parser.add_argument("--envs", type=int, default=1,
+                        help="independent environments (each with its own seed derived from "
+                             "--seed)")
     parser.add_argument("--seed", type=int, default=0, help="seed (fixes the run bit for bit)")
     add_arch_argument(parser)
     parser.add_argument("--threads", type=int, help="CPU threads (results do not depend on it)")
@@ -89,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from taichi_capillary.config import from_mapping, to_dict
+    from taichi_capillary.envs.chemotaxis import env_seeds
     from taichi_capillary.io import atomic_h5, to_json
     from taichi_capillary.particles import COUNTER_NAMES, ParticleEngine, SystemConfig
     from taichi_capillary.runtime import init_taichi, torch_device
@@ -135,7 +140,10 @@ def run(args: argparse.Namespace) -> int:
 
         flow = cached_flow(geometry, depth_um=7.94, arch=arch, progress=not args.no_progress)
     engine = ParticleEngine(config, geometry, flow, None, args.envs, device=torch_device())
-    engine.set_env_parameters(seed=torch.full((args.envs,), args.seed, dtype=torch.int64))
+    # independent environments: each gets its own seed derived from --seed (SPEC section 5),
+    # the same derivation as training
+    env_seed = env_seeds(args.seed, args.envs)
+    engine.set_env_parameters(seed=env_seed)
     engine.reset()
 
     device = engine.device
@@ -185,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         handle["orientation_rad"] = orientations
         handle["radius_um"] = engine.radius_um.cpu().numpy().astype(np.float64)
         handle["is_robot"] = engine.is_robot.numpy()
+        handle["env_seed"] = env_seed.numpy()
         for name, value in counters.items():
             handle[f"counters/{name}"] = value
         handle.attrs["counters"] = to_json(totals)

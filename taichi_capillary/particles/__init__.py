@@ -12,8 +12,10 @@ from taichi_capillary.particles.engine import (
     ACTION_ROTATE_CW,
     ACTION_TRANSLATE,
     COUNTER_NAMES,
+    ContactForceWarning,
     ParticleEngine,
 )
 
 __all__ = ["ACTION_IDLE", "ACTION_ROTATE_CCW", "ACTION_ROTATE_CW", "ACTION_TRANSLATE",
-           "COUNTER_NAMES", "ParticleConfig", "ParticleEngine", "SystemConfig"]
+           "COUNTER_NAMES", "ContactForceWarning", "ParticleConfig", "ParticleEngine",
+           "SystemConfig"]

@@ -5,9 +5,13 @@ One engine holds E independent environments of N = n_robots + n_rbc particles in
 environments. Each environment has its own robot radius, swim speed, flow scale and seed.
 All state lives in torch tensors on the Taichi device that the kernels read and write in place.
 
+Taichi: the engine uses the Taichi of the process as it finds it (initialised by
+``runtime.init_taichi`` or by a plain ``ti.init(arch=ti.cpu)`` / ``ti.init(arch=ti.cuda)``), and
+initialises it itself, on the arch of ``device``, when nobody did.
+
 Example::
 
-    init_taichi("cpu")
+    init_taichi("cpu")  # optional: the engine would do it
     engine = ParticleEngine(SystemConfig(), geometry, flow, field, n_envs=64)
     engine.set_env_parameters(radius_um=torch.full((64,), 1.4), seed=torch.arange(64))
     engine.reset()
@@ -18,6 +22,7 @@ Example::
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -25,12 +30,13 @@ import torch
 
 from taichi_capillary.particles import kernels
 from taichi_capillary.particles.config import SystemConfig
+from taichi_capillary.particles.forces import fraction_for_force_numpy, held_force_numpy
 from taichi_capillary.particles.walls import (
     packed_grids,
     signed_distance_um,
     wall_normal,
 )
-from taichi_capillary.runtime import current_arch, env_loop_spread
+from taichi_capillary.runtime import current_arch, env_loop_spread, init_taichi
 
 ACTION_TRANSLATE = 0
 ACTION_ROTATE_CCW = 1
@@ -43,6 +49,11 @@ whose compile time grows with their size: about 10 s at 256)."""
 
 COUNTER_NAMES = ("displacement_caps", "wall_pushbacks", "neighbour_list_builds",
                  "neighbour_list_overflows")
+
+
+class ContactForceWarning(UserWarning):
+    """A robot's swim force exceeds the WCA force held below ``force_extrapolation_fraction``
+    x sigma, so robots can pass through each other, RBCs or walls."""
 
 
 class ParticleEngine:
@@ -58,7 +69,8 @@ class ParticleEngine:
         concentration: an object with ``concentration [j, i]`` and ``dx_um`` (``ChemicalField``)
             for :meth:`robot_concentration`, or None.
         n_envs: number of environments E.
-        device: torch device of the state; must match Taichi's arch ("cpu" or "cuda").
+        device: torch device of the state; must match Taichi's arch ("cpu" or "cuda"). When
+            Taichi is not initialised yet, the engine initialises it on this device's arch.
     """
 
     def __init__(self, config: SystemConfig, geometry: Any | None, flow: Any | None,
@@ -66,9 +78,17 @@ class ParticleEngine:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         arch = current_arch()
-        if arch is None:
-            raise RuntimeError("Taichi is not initialised: call "
-                               "taichi_capillary.runtime.init_taichi(arch) first")
+        if arch is None:  # nobody initialised Taichi: do it for the device asked for
+            wanted = torch.device(device).type
+            if wanted not in ("cpu", "cuda"):
+                raise ValueError(f"device {device!r}: the particle engine runs on 'cpu' or "
+                                 "'cuda'")
+            arch = init_taichi(wanted)
+        if arch not in ("cpu", "cuda"):
+            raise ValueError(f"Taichi runs on {arch!r}, but the particle engine shares torch "
+                             "tensors with Taichi and needs the cpu or cuda arch: initialise "
+                             "Taichi with ti.init(arch=ti.cpu) or ti.init(arch=ti.cuda), or "
+                             "with taichi_capillary.runtime.init_taichi")
         if torch.device(device).type != arch:
             raise ValueError(f"device {device!r} does not match Taichi's arch {arch!r}; the state "
                              f"is shared zero-copy, so create the engine with device={arch!r}")
@@ -86,7 +106,8 @@ class ParticleEngine:
         self._setup_concentration(concentration)
         self._allocate()
         robot = config.robot
-        self.set_env_parameters(
+        self._set_parameters(
+            stacklevel=4,  # the warning of _check_contact_forces points at the caller
             radius_um=torch.full((n_envs,), robot.radius_um, dtype=torch.float64),
             speed_bl_per_s=torch.full((n_envs,), robot.speed_bl_per_s, dtype=torch.float64),
             flow_scale=torch.full((n_envs,), robot.flow_scale, dtype=torch.float64),
@@ -222,7 +243,14 @@ class ParticleEngine:
     def set_env_parameters(self, radius_um: Any = None, speed_bl_per_s: Any = None,
                            flow_scale: Any = None, seed: Any = None) -> None:
         """Set per-environment robot radius (µm), swim speed (body lengths/s), flow scale
-        (fraction of the swim speed) and seed; arguments left None keep their values."""
+        (fraction of the swim speed) and seed; arguments left None keep their values.
+
+        Warns (``ContactForceWarning``) when a robot's swim force exceeds the WCA force held
+        below ``force_extrapolation_fraction`` x sigma (see :meth:`contact_forces`)."""
+        self._set_parameters(radius_um, speed_bl_per_s, flow_scale, seed, stacklevel=4)
+
+    def _set_parameters(self, radius_um: Any = None, speed_bl_per_s: Any = None,
+                        flow_scale: Any = None, seed: Any = None, stacklevel: int = 4) -> None:
         radius = self._per_env(radius_um, "radius_um", torch.float64)
         speed = self._per_env(speed_bl_per_s, "speed_bl_per_s", torch.float64)
         scale = self._per_env(flow_scale, "flow_scale", torch.float64)
@@ -243,6 +271,7 @@ class ParticleEngine:
             self._seed.copy_(seeds)
         self._robot_settings = settings
         self._update_parameters()
+        self._check_contact_forces(stacklevel)
 
     def _update_parameters(self) -> None:
         cfg = self.config
@@ -273,6 +302,64 @@ class ParticleEngine:
         """D_r per particle [E, N] (float64, CPU)."""
         self.swim_speed_um_per_s = swim
         """Robot swim speed v = n 2a per env [E] (float64, CPU)."""
+
+    def _contact_cutoffs(self, radius: np.ndarray) -> dict[str, np.ndarray]:
+        """WCA cutoffs (µm) of the contacts a robot of radius ``radius`` can make here."""
+        cutoffs = {}
+        if self.n_robots >= 2:
+            cutoffs["robot-robot"] = 2 * radius
+        if self.n_rbc > 0:
+            cutoffs["robot-RBC"] = radius + self.config.rbc_radius_um
+        if self.has_walls:
+            cutoffs["robot-wall"] = radius
+        return cutoffs
+
+    def contact_forces(self) -> dict[str, np.ndarray]:
+        """Per env [E] (kT/µm): the robots' swim force ``swim`` = gamma_t v / kT and the WCA
+        force held below ``force_extrapolation_fraction`` x sigma for each contact a robot can
+        make here (``robot-robot``, ``robot-RBC``, ``robot-wall``)."""
+        cfg = self.config
+        if self.n_robots == 0:
+            return {"swim": np.zeros(self.n_envs)}
+        radius = self._robot_settings["radius"].numpy()
+        diffusion = self.translational_diffusion_um2_per_s[:, 0].numpy()
+        speed = self.swim_speed_um_per_s.numpy()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            swim = np.where(diffusion > 0, speed / np.where(diffusion > 0, diffusion, 1.0), 0.0)
+        out = {"swim": swim}
+        for name, cutoff in self._contact_cutoffs(radius).items():
+            out[name] = held_force_numpy(cutoff, cfg.wca_epsilon_kt,
+                                         cfg.force_extrapolation_fraction)
+        return out
+
+    def _check_contact_forces(self, stacklevel: int) -> None:
+        """Warn when a robot's swim force exceeds a held WCA force (SPEC section 5): then the
+        robots can pass through each other, RBCs or walls."""
+        cfg = self.config
+        if self.n_robots == 0 or cfg.temperature_k == 0 or cfg.wca_epsilon_kt == 0:
+            return  # no robots, or no interactions at all
+        forces = self.contact_forces()
+        swim = forces.pop("swim")
+        weak = {name: held for name, held in forces.items() if bool((swim > held).any())}
+        if not weak:
+            return
+        ratio = np.max(np.stack([swim / held for held in weak.values()]), axis=0)
+        worst = int(np.argmax(ratio))
+        count = int((ratio > 1).sum())
+        radius = self._robot_settings["radius"].numpy()[worst : worst + 1]
+        speed = float(self._robot_settings["speed"][worst])
+        needed = min(float(fraction_for_force_numpy(swim[worst], cutoff, cfg.wca_epsilon_kt)[0])
+                     for name, cutoff in self._contact_cutoffs(radius).items() if name in weak)
+        held = ", ".join(f"{float(value[worst]):.0f} kT/µm ({name})"
+                         for name, value in weak.items())
+        warnings.warn(
+            f"in {count} of {self.n_envs} env(s) the robots' swim force exceeds the WCA force "
+            f"held below force_extrapolation_fraction = {cfg.force_extrapolation_fraction:g} "
+            f"sigma: robots of radius {float(radius[0]):g} µm at {speed:g} body lengths/s push "
+            f"with {float(swim[worst]):.0f} kT/µm against a held {held}, so they can pass "
+            f"through each other, RBCs or walls. Set SystemConfig.force_extrapolation_fraction "
+            f"to {math.floor(needed * 100) / 100:.2f} or less (or use slower or smaller robots).",
+            ContactForceWarning, stacklevel=stacklevel)
 
     # ------------------------------------------------------------------------------------------
     # Dynamics

@@ -10,6 +10,9 @@ Energies are in kT, lengths in µm, forces in kT/µm.
 The force magnitude is ``F(r) = -V'(r) = (24 eps / r) [2 (s/r)^12 - (s/r)^6]``. Below
 ``r_x = extrapolation * s`` the force is held at ``F(r_x)`` (HOOMD's "extrapolated" wall mode), so
 deep overlaps and particles found on or behind the wall surface get a large but finite push.
+The held force must exceed every swim force (SPEC section 5), or swimmers pass through each
+other and into walls: :func:`held_force_numpy` and :func:`fraction_for_force_numpy` give the
+numbers the engine checks.
 """
 
 
@@ -113,7 +116,30 @@ def wca_force_magnitude_numpy(r, cutoff: float, epsilon: float = 1.0,
     return np.where(r < cutoff, force, 0.0)
 
 
-def pair_force_numpy(dx, dy, cutoff, epsilon: float = 1.0, extrapolation: float = 0.8):
+def held_force_numpy(cutoff, epsilon: float, extrapolation: float) -> np.ndarray:
+    """The WCA force (kT/µm) held below ``extrapolation * sigma`` for cutoff(s) ``cutoff``
+    (``a_i + a_j`` for a pair, ``a`` for a wall)."""
+    return wca_force_magnitude_numpy(0.0, np.asarray(cutoff, dtype=np.float64), epsilon,
+                                     extrapolation)
+
+
+def fraction_for_force_numpy(force, cutoff, epsilon: float) -> np.ndarray:
+    """The fraction x of sigma at which the WCA force equals ``force`` (kT/µm), so that a hold
+    at x or below stays at least that strong; 2^(1/6) (the cutoff) for a force <= 0."""
+    force = np.asarray(force, dtype=np.float64)
+    sigma = np.asarray(cutoff, dtype=np.float64) * 2.0 ** (-1.0 / 6.0)
+    low = np.full(np.broadcast(force, sigma).shape, 1e-3)
+    high = np.full_like(low, 2.0 ** (1.0 / 6.0))
+    for _ in range(60):  # bisection: the force decreases monotonically in x
+        middle = 0.5 * (low + high)
+        s6 = middle ** -6.0
+        stronger = 24.0 * epsilon * (2.0 * s6 * s6 - s6) / (middle * sigma) > force
+        low = np.where(stronger, middle, low)
+        high = np.where(stronger, high, middle)
+    return low
+
+
+def pair_force_numpy(dx, dy, cutoff, epsilon: float = 1.0, extrapolation: float = 0.7):
     """NumPy twin of :func:`pair_force`: force on i for (dx, dy) = r_j - r_i."""
     dx = np.asarray(dx, dtype=np.float64)
     dy = np.asarray(dy, dtype=np.float64)

@@ -17,7 +17,7 @@ from taichi_capillary.particles.rng import (
     philox4x32_numpy,
     split_u64_numpy,
 )
-from taichi_capillary.particles.walls import sample_grid_numpy
+from taichi_capillary.particles.walls import sample_grid_numpy, sample_normal_numpy
 
 
 @dataclass
@@ -130,7 +130,7 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
     flow = np.zeros_like(pos)
     if s.has_grid:
         sampled = sample_grid_numpy(s.grid, pos[..., 0], pos[..., 1], s.dx, s.periodic_x)
-        normal = sample_grid_numpy(s.normal, pos[..., 0], pos[..., 1], s.dx, s.periodic_x)
+        normal = sample_normal_numpy(s.normal, pos[..., 0], pos[..., 1], s.dx, s.periodic_x)
         flow = sampled[..., 1:3]
         if s.has_walls:
             push = wca_force_magnitude_numpy(sampled[..., 0], radius, s.epsilon,
@@ -164,7 +164,7 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
     pushed = np.zeros((n_envs, n), dtype=bool)
     if s.has_walls:
         distance = sample_grid_numpy(s.grid[..., 0], pos[..., 0], pos[..., 1], s.dx, False)
-        normal = sample_grid_numpy(s.normal, pos[..., 0], pos[..., 1], s.dx, False)
+        normal = sample_normal_numpy(s.normal, pos[..., 0], pos[..., 1], s.dx, False)
         pushed = distance < s.pushback_fraction * radius
         out = np.where(pushed, s.pushback_fraction * radius - distance, 0.0)
         pos += out[..., None] * normal

@@ -13,7 +13,8 @@ stencil of ``sampling.periodic_y_stencil`` for the clamped case (tested against 
 
 The kernels read one packed grid ``[ny, nx, 4]`` = (signed distance µm, flow u_x, flow u_y, 0), so
 one stencil serves the wall test and the flow, and a separate ``[ny, nx, 2]`` normal grid that is
-only touched near walls.
+only touched near walls; the interpolated normal is rescaled to unit length
+(``sample_normal_numpy`` is its NumPy twin).
 """
 
 
@@ -23,6 +24,10 @@ from scipy import ndimage
 
 FAR_FROM_WALL_UM = 1.0e6
 """Signed distance used where there are no walls (open box)."""
+
+NORMAL_MIN_LENGTH_SQ = 1.0e-12
+"""An interpolated normal shorter than sqrt of this stays as it is (zero where the grid's
+normals vanish, e.g. the open box); longer ones are rescaled to unit length."""
 
 
 def signed_distance_um(mask: np.ndarray, dx_um: float, pad_px: int = 64) -> np.ndarray:
@@ -126,6 +131,17 @@ def grid_stencil(x_um, y_um, inv_dx, nx, ny, periodic_x):
 
 
 @ti.func
+def unit_normal(nx, ny):
+    """(nx, ny) rescaled to unit length; unchanged when shorter than the threshold
+    ``NORMAL_MIN_LENGTH_SQ`` (no direction to keep)."""
+    length_sq = nx * nx + ny * ny
+    scale = 1.0
+    if length_sq > NORMAL_MIN_LENGTH_SQ:
+        scale = 1.0 / ti.sqrt(length_sq)
+    return nx * scale, ny * scale
+
+
+@ti.func
 def sample_wall_and_flow_within(grid: ti.template(), normal: ti.template(), x_um, y_um, inv_dx,
                                 periodic_x, reach):
     """Signed distance, wall normal and flow at (x_um, y_um) from one stencil:
@@ -133,7 +149,10 @@ def sample_wall_and_flow_within(grid: ti.template(), normal: ti.template(), x_um
 
     The normal is read only where d < ``reach`` and is (0, 0) elsewhere: the kernels need it
     only for the wall force (d < radius) and the push-back (d < a fraction of the radius),
-    and most particles are farther from a wall."""
+    and most particles are farther from a wall. The interpolated normal is renormalised to
+    unit length: between grid normals of different directions (concave corners, the apex of
+    a bifurcation) bilinear interpolation shortens it, which would weaken the wall force and
+    the push-back there."""
     i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
                                             periodic_x)
     w00 = (1.0 - t_x) * (1.0 - t_y)
@@ -153,6 +172,7 @@ def sample_wall_and_flow_within(grid: ti.template(), normal: ti.template(), x_um
               + w01 * normal[j1, i0, 0] + w11 * normal[j1, i1, 0])
         ny = (w00 * normal[j0, i0, 1] + w10 * normal[j0, i1, 1]
               + w01 * normal[j1, i0, 1] + w11 * normal[j1, i1, 1])
+        nx, ny = unit_normal(nx, ny)
     return d, nx, ny, ux, uy
 
 
@@ -214,3 +234,13 @@ def sample_grid_numpy(grid: np.ndarray, x_um, y_um, dx_um: float, periodic_x: bo
     bottom = (1.0 - t_x) * values[j0, i0] + t_x * values[j0, i1]
     top = (1.0 - t_x) * values[j1, i0] + t_x * values[j1, i1]
     return (1.0 - t_y) * bottom + t_y * top
+
+
+def sample_normal_numpy(normal: np.ndarray, x_um, y_um, dx_um: float, periodic_x: bool):
+    """NumPy twin of the kernels' normal lookup: the normal grid ``[ny, nx, 2]`` interpolated
+    bilinearly at (x_um, y_um), then rescaled to unit length (see :func:`unit_normal`)."""
+    sampled = sample_grid_numpy(normal, x_um, y_um, dx_um, periodic_x)
+    length_sq = (sampled ** 2).sum(-1, keepdims=True)
+    long_enough = length_sq > NORMAL_MIN_LENGTH_SQ
+    return np.where(long_enough, sampled / np.sqrt(np.where(long_enough, length_sq, 1.0)),
+                    sampled)
