@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import h5py
@@ -26,8 +27,9 @@ def _save(fig, path: Path) -> None:
 
 
 def plot_flow_speed(flow, path: str | Path, title: str = "",
-                    sources_um: tuple = ((119.0, 175.0),)) -> Path:
-    """Draw the normalised speed |u| / mean over the fluid (walls grey), with the sources."""
+                    sources_um: Sequence[Sequence[float]] | None = None) -> Path:
+    """Draw the normalised speed |u| / mean over the fluid (walls grey), with the chemical
+    sources ``sources_um`` (e.g. ``scene.field.sources_um``) as stars if given."""
     plt = _pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -38,7 +40,7 @@ def plot_flow_speed(flow, path: str | Path, title: str = "",
     ax.set_facecolor("0.3")
     image = ax.imshow(speed, origin="lower", extent=(0, width, 0, height), cmap="viridis",
                       interpolation="nearest")
-    for x, y in sources_um:
+    for x, y in sources_um or ():
         ax.plot(x, y, marker="*", color="gold", markersize=12, markeredgecolor="k")
     fig.colorbar(image, ax=ax, shrink=0.85, label="speed / mean fluid speed")
     ax.set_xlabel("x (µm)")
@@ -49,6 +51,17 @@ def plot_flow_speed(flow, path: str | Path, title: str = "",
     _save(fig, path)
     plt.close(fig)
     return path
+
+
+def read_sources_um(handle: h5py.File) -> np.ndarray:
+    """The chemical sources [K, 2] (µm) of a deploy.h5: ``sources_um``, or the single
+    ``source_um`` of files written by older versions."""
+    if "sources_um" in handle.attrs:
+        return np.asarray(handle.attrs["sources_um"], dtype=float).reshape(-1, 2)
+    if "source_um" in handle.attrs:
+        return np.asarray(handle.attrs["source_um"], dtype=float).reshape(-1, 2)
+    raise ValueError(f"{handle.filename} has no sources_um attribute; is it a deploy.h5 written "
+                     "by 'capillary deploy'?")
 
 
 def plot_deployment(folder: str | Path) -> list[Path]:
@@ -62,7 +75,7 @@ def plot_deployment(folder: str | Path) -> list[Path]:
         mask = handle["mask"][...]
         speed = handle["flow_speed"][...]
         dx = float(handle.attrs["dx_um"])
-        source = np.asarray(handle.attrs["source_um"], dtype=float)
+        sources = read_sources_um(handle)
         groups = {name: {key: handle[name][key][...] for key in handle[name]}
                   for name in handle if isinstance(handle[name], h5py.Group)}
     height, width = mask.shape[0] * dx, mask.shape[1] * dx
@@ -83,8 +96,9 @@ def plot_deployment(folder: str | Path) -> list[Path]:
             jumps = np.nonzero(np.abs(np.diff(y)) > height / 2)[0] + 1
             for xs, ys in zip(np.split(x, jumps), np.split(y, jumps), strict=True):
                 ax.plot(xs, ys, lw=0.9)
-        ax.plot(*source, marker="*", color="gold", markersize=12, markeredgecolor="k")
-        ax.add_patch(plt.Circle(tuple(source), 20.0, fill=False, color="gold", ls="--"))
+        for source in sources:
+            ax.plot(*source, marker="*", color="gold", markersize=12, markeredgecolor="k")
+            ax.add_patch(plt.Circle(tuple(source), 20.0, fill=False, color="gold", ls="--"))
         ax.set_title(name)
         ax.set_xlabel("x (µm)")
         ax.set_ylabel("y (µm)")

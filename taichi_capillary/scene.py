@@ -3,6 +3,13 @@
 Training, deployment and the demo all need the same three static inputs. Solving the flow is
 the slow part (tens of seconds on a laptop), so solved flows are cached on disk, keyed by the
 geometry's pixels and every solver setting that changes the answer.
+
+The scene's chemical field is the one source of truth for where the sources are: the robots sense
+``scene.field`` and deployments measure distances to ``scene.field.sources_um``.
+
+A flow whose solve did not reach the steady-state rule (``flow.converged`` False) is refused
+unless ``SceneConfig.allow_unconverged_flow`` is set; then ``build_scene`` warns and the scene
+records it (``describe(scene)["flow_converged"]`` and ``["warnings"]``).
 """
 
 from __future__ import annotations
@@ -10,11 +17,12 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taichi_capillary.config import require, to_dict
+from taichi_capillary.config import ConfigError, require, to_dict
 
 
 @dataclass(frozen=True)
@@ -28,16 +36,23 @@ class SceneConfig:
     depth_um: float | None = 7.94
     """Slab depth for the LB depth-friction term when the flow is solved here; None = pure 2-D."""
     sources_um: tuple[tuple[float, float], ...] = ((119.0, 175.0),)
-    """Chemical sources (x, y) in µm."""
+    """Chemical sources (x, y) in µm: the field is computed for them and deployments measure
+    robot distances to the nearest of them (the only place the sources are configured)."""
     upscale: int = 4
     """Fine-grid factor of the chemical field."""
     combine: str = "sum"
     """How several sources combine: "sum" of 1/d_k or "nearest"."""
+    allow_unconverged_flow: bool = False
+    """Use a flow whose solve did not converge (``converged`` False in flow.h5) instead of
+    refusing it; the scene then warns and records ``flow_converged: false``."""
 
     def __post_init__(self) -> None:
         require(self.upscale >= 1, "upscale must be a positive integer")
         require(self.combine in ("sum", "nearest"), "combine must be 'sum' or 'nearest'")
         require(len(self.sources_um) >= 1, "at least one chemical source is needed")
+        require(isinstance(self.allow_unconverged_flow, bool),
+                f"allow_unconverged_flow must be true or false, got "
+                f"{self.allow_unconverged_flow!r}")
 
 
 @dataclass(frozen=True)
@@ -48,6 +63,8 @@ class Scene:
     flow: Any
     field: Any
     config: SceneConfig
+    warnings: tuple[str, ...] = ()
+    """What was accepted with a warning while building the scene (e.g. an unconverged flow)."""
 
 
 def cache_dir() -> Path:
@@ -106,20 +123,59 @@ def scene_geometry(config: SceneConfig) -> Any:
 
 def build_scene(config: SceneConfig = SceneConfig(), arch: str = "auto",
                 progress: bool = True) -> Scene:
-    """Load or build the geometry, the flow (cached) and the chemical field."""
-    from taichi_capillary.field import FieldConfig, compute_field
+    """Load or build the geometry, the flow (cached) and the chemical field.
+
+    The sources are checked first, so a misplaced one fails before the (slow) flow solve.
+
+    Raises:
+        SourcePlacementError: if a source is outside the domain, in a wall or in a pocket (the
+            message says where the nearest suitable fluid is).
+        ConfigError: if the flow did not converge and ``config.allow_unconverged_flow`` is off.
+    """
+    from taichi_capillary.field import FieldConfig, check_sources, compute_field
     from taichi_capillary.flow import load_flow
 
     geometry = scene_geometry(config)
+    field_config = FieldConfig(sources_um=tuple(config.sources_um), upscale=config.upscale,
+                               combine=config.combine)
+    check_sources(geometry, field_config)
     if config.flow is not None:
         flow = load_flow(config.flow)
+        origin = f"flow file {config.flow}"
     else:
         flow = cached_flow(geometry, config.depth_um, arch=arch, progress=progress)
-    field = compute_field(geometry, FieldConfig(sources_um=tuple(config.sources_um),
-                                                upscale=config.upscale, combine=config.combine))
-    return Scene(geometry=geometry, flow=flow, field=field, config=config)
+        origin = f"cached solve {cached_flow_path(geometry, config.depth_um)}"
+    notes = check_flow_converged(flow, origin, config.allow_unconverged_flow)
+    field = compute_field(geometry, field_config)
+    return Scene(geometry=geometry, flow=flow, field=field, config=config, warnings=notes)
+
+
+def check_flow_converged(flow: Any, origin: str, allow: bool) -> tuple[str, ...]:
+    """Refuse an unconverged ``flow`` unless ``allow``; then warn and return the note to record.
+
+    Returns ``()`` for a converged flow.
+    """
+    if bool(getattr(flow, "converged", True)):
+        return ()
+    message = (f"the steady flow ({origin}) did not converge: {flow.steps} LB steps, last "
+               f"relative change {flow.residual:.3g} per 100 steps")
+    if not allow:
+        raise ConfigError(
+            f"{message}. Solve it to convergence ('capillary lbm solve --max-steps N --out "
+            f"flow.h5' with N > {flow.steps}, then use that file: --flow flow.h5 or flow = "
+            "\"flow.h5\" in the [scene] table), or set allow_unconverged_flow = true in the "
+            "[scene] table (capillary deploy: --allow-unconverged-flow) to use it anyway")
+    note = f"{message}; used anyway because allow_unconverged_flow is set"
+    warnings.warn(note, UserWarning, stacklevel=3)
+    return (note,)
 
 
 def describe(scene: Scene) -> dict[str, Any]:
+    """The scene in words and numbers, for run folders and summaries."""
+    flow = scene.flow
     return {"scene": to_dict(scene.config), "geometry": scene.geometry.name,
-            "dx_um": scene.geometry.dx_um, "shape": list(scene.geometry.mask.shape)}
+            "dx_um": scene.geometry.dx_um, "shape": list(scene.geometry.mask.shape),
+            "sources_um": [list(s) for s in scene.field.sources_um],
+            "flow_converged": None if flow is None else bool(flow.converged),
+            "flow_steps": None if flow is None else int(flow.steps),
+            "warnings": list(scene.warnings)}

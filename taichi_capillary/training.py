@@ -22,7 +22,7 @@ import dataclasses
 import json
 import platform
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,7 +44,7 @@ from taichi_capillary.config import ConfigError, from_mapping, require, to_dict
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
 from taichi_capillary.geometry import mask_digest
 from taichi_capillary.io import atomic_path, code_version, write_json
-from taichi_capillary.scene import Scene, SceneConfig
+from taichi_capillary.scene import Scene, SceneConfig, describe
 
 METRIC_FIELDS = (
     "episode", "member", "radius_um", "speed_bl_per_s", "reward", "reward_per_robot",
@@ -197,7 +197,7 @@ class Trainer:
         self.n_envs = population * per_member
         self.seeds = config.member_seeds()
         engine = make_engine(scene, config.task, self.n_envs, device)
-        self.env = ChemotaxisEnv(engine, config.task, scene.geometry.height_um)
+        self.env = ChemotaxisEnv(engine, config.task, scene.field)
         env_seed_rows = [env_seeds(s, per_member) for s in self.seeds]
         tasks = [config.member_task(k) for k in range(population)]
 
@@ -239,7 +239,8 @@ class Trainer:
 
     def run_record(self) -> dict[str, Any]:
         return {"config": to_dict(self.config), "member_seeds": self.seeds,
-                "geometry": self.scene.geometry.name, "versions": _versions(),
+                "geometry": self.scene.geometry.name, "scene": describe(self.scene),
+                "versions": _versions(),
                 "device": self.device, "torch_threads": torch.get_num_threads()}
 
     def prepare(self) -> None:
@@ -418,8 +419,10 @@ class Trainer:
                          "simulation_s": torch.tensor(simulation),
                          "learning_s": torch.tensor(learning)}
 
-    def train(self, progress: bool = True, stop_after_episodes: int | None = None) -> Path:
-        """Run until all episodes are done (or ``stop_after_episodes`` more, for tests)."""
+    def train(self, progress: bool = True, stop_after_episodes: int | None = None,
+              on_episode: Callable[[int], None] | None = None) -> Path:
+        """Run until all episodes are done (or ``stop_after_episodes`` more, for tests);
+        ``on_episode(episodes_done)`` is called after every episode (progress displays)."""
         from tqdm import tqdm
 
         self.prepare()
@@ -439,6 +442,8 @@ class Trainer:
                     self._save_state()
                 bar.update(1)
                 bar.set_postfix(mean_reward=f"{float(result['reward'].mean()):.3g}")
+                if on_episode is not None:
+                    on_episode(self.episode)
         bar.close()
         if self.episode >= config.episodes:
             with atomic_path(self.out / "COMPLETE") as tmp:

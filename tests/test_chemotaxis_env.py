@@ -16,8 +16,7 @@ QUIET = {"rbc_count": 0}
 
 def _env(scene, n_envs: int = 1, **changes) -> ChemotaxisEnv:
     config = dataclasses.replace(ChemotaxisConfig(system=dict(QUIET)), **changes)
-    env = ChemotaxisEnv(make_engine(scene, config, n_envs, "cpu"), config,
-                        scene.geometry.height_um)
+    env = ChemotaxisEnv(make_engine(scene, config, n_envs, "cpu"), config, scene.field)
     env.set_parameters(seeds=env_seeds(11, n_envs))
     env.reset()
     return env
@@ -118,3 +117,27 @@ def test_gymnasium_env_checker(default_scene, taichi_cpu) -> None:
 
     config = ChemotaxisConfig(decisions_per_episode=5, system=dict(QUIET))
     check_env(ChemotaxisGymEnv(default_scene, config), skip_render_check=True)
+
+
+def test_distance_is_to_the_nearest_source_of_the_field(default_scene, taichi_cpu) -> None:
+    from taichi_capillary.field import FieldConfig, compute_field
+
+    sources = ((36.3, 60.0), (119.0, 180.0))
+    field = compute_field(default_scene.geometry, FieldConfig(sources_um=sources, upscale=1))
+    scene = dataclasses.replace(default_scene, field=field)
+    env = _env(scene, n_robots=3)
+    height = scene.geometry.height_um
+    # near the left source; near the top one; near the top one through the periodic seam
+    points = [(36.3, 63.0), (112.0, 180.0), (119.0, 3.0)]
+    for k, (x_um, y_um) in enumerate(points):
+        env.engine.position_um[0, k, 0] = x_um
+        env.engine.position_um[0, k, 1] = y_um
+    expected = torch.tensor([3.0, 7.0, 3.0 + height - 180.0], dtype=torch.float64)
+    torch.testing.assert_close(env.robot_distance_um()[0], expected)
+
+
+def test_env_needs_the_field_not_a_height(default_scene, taichi_cpu) -> None:
+    config = ChemotaxisConfig(n_robots=1, system=dict(QUIET))
+    engine = make_engine(default_scene, config, 1, "cpu")
+    with pytest.raises(TypeError, match="scene.field"):
+        ChemotaxisEnv(engine, config, default_scene.geometry.height_um)

@@ -44,6 +44,7 @@ def test_outputs_hold_summary_series_and_estimator(heuristic_summary) -> None:
         assert {"success", "robots_within_20um", "equilibrium_distance_um",
                 "time_to_equilibrium_s"} <= set(entry)
     assert "median" in saved["estimator"]
+    assert "at least half of the repeats" in saved["estimator"]
     with h5py.File(out / "deploy.h5", "r") as handle:
         series = handle["run-and-rotate/mean_distance_um"][...]
         assert series.shape == (121, 2)  # frames at 0, 2, ..., 240 s; two repeats

@@ -91,3 +91,30 @@ def test_running_mean_matches_a_naive_window() -> None:
             half = w // 2
             expected = [series[max(0, k - half):k + half + 1].mean() for k in range(series.size)]
             np.testing.assert_allclose(result, expected)
+
+
+def test_estimator_names_the_rule_that_combines_repeats() -> None:
+    text = MetricsConfig().describe()
+    assert "nearest source" in text and "minimum image in y" in text
+    assert "at least half of the repeats" in text
+    for quantity, rule in (("robots_within_20um", "median"), ("equilibrium_distance_um", "median"),
+                           ("time_to_equilibrium_s", "nanmedian"), ("success_fraction", "mean")):
+        assert f"{quantity} = {rule} over the repeats" in text
+
+
+def test_repeats_combine_as_the_estimator_says() -> None:
+    from taichi_capillary.deployment.metrics import combine_repeats
+
+    nan = float("nan")
+    block = [{"success": s, "robots_within_20um": r, "equilibrium_distance_um": d,
+              "time_to_equilibrium_s": t, "final_mean_distance_um": d}
+             for s, r, d, t in ((True, 8.0, 10.0, 100.0), (False, 3.0, 50.0, nan),
+                                (True, 9.0, 12.0, 300.0))]
+    combined = combine_repeats(block)
+    assert combined["success"] is True
+    assert combined["robots_within_20um"] == 8.0
+    assert combined["equilibrium_distance_um"] == 12.0
+    assert combined["time_to_equilibrium_s"] == 200.0
+    assert combined["success_fraction"] == pytest.approx(2 / 3)
+    tie = combine_repeats(block[:2])
+    assert tie["success"] is True and tie["success_fraction"] == 0.5  # "at least half"

@@ -68,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
           f"{scene.geometry.fluid_fraction:.3f}, peak/mean speed {speed.max() / speed.mean():.2f}"
           f", flow {'converged' if scene.flow.converged else 'NOT converged'} after "
           f"{scene.flow.steps} LB steps")
-    print(f"      wrote {plot_flow_speed(scene.flow, out / 'flow_speed.png', 'default bed')}")
+    flow_plot = plot_flow_speed(scene.flow, out / "flow_speed.png", "default bed",
+                                sources_um=scene.field.sources_um)
+    print(f"      wrote {flow_plot}")
 
     print(f"[2/4] training {args.population} members for {args.episodes} episodes "
           f"(a = 1.4 um, 2.5 body lengths/s)")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 
 from taichi_capillary.commands._common import add_arch_argument, formatter
@@ -19,9 +20,13 @@ def register(subparsers) -> None:
             "positive, rotate otherwise) for DURATION seconds without learning. Writes "
             "DIR/summary.json (success, robots within 20 um, equilibrium distance, time to "
             "equilibrium, and the estimator used) and DIR/deploy.h5 (distances over time, "
-            "sampled trajectories). Robot size and speed default to the checkpoint's; a "
-            "checkpoint trained for other robots or another geometry is refused unless "
-            "--transfer is given."
+            "sampled trajectories). Distances are measured to the nearest of the chemical "
+            "sources the field is computed for: the checkpoint's training sources, or those "
+            "given with --source (needed on another bed, e.g. '--geometry bed.png --source "
+            "40,60'). Robot size and speed default to the checkpoint's; a checkpoint trained "
+            "for other robots, another geometry or other sources is refused unless --transfer "
+            "is given. A flow that did not converge is refused unless "
+            "--allow-unconverged-flow is given."
         ),
         formatter_class=formatter(),
     )
@@ -43,15 +48,39 @@ def register(subparsers) -> None:
                         help="interval of recorded distances")
     parser.add_argument("--seed", type=int, default=0, help="deployment seed")
     parser.add_argument("--transfer", action="store_true",
-                        help="allow checkpoints trained for other robots or geometry")
+                        help="allow checkpoints trained for other robots, another geometry or "
+                             "other sources (model transfer)")
     parser.add_argument("--geometry", default=None, help="'default' or an image (default: the "
                         "checkpoint's training geometry, else default)")
     parser.add_argument("--flow", default=None, help="flow.h5 (default: solved, cached)")
+    parser.add_argument("--source", type=source_um, action="append", metavar="X,Y",
+                        help="a chemical source (x, y) in um, origin at the bottom-left, y up; "
+                             "repeat for several (field: sum of 1/d_k unless the scene says "
+                             "combine = nearest; scoring: distance to the nearest source). "
+                             "Default: the checkpoint's training sources, else (119, 175)")
+    parser.add_argument("--allow-unconverged-flow", action="store_true",
+                        help="use a flow whose LB solve did not converge (warned about and "
+                             "recorded as flow_converged: false in summary.json)")
     add_arch_argument(parser)
     parser.add_argument("--threads", type=int, help="CPU threads")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
     parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
     parser.set_defaults(func=run)
+
+
+def source_um(text: str) -> tuple[float, float]:
+    """``--source X,Y``: a pair of finite numbers in µm."""
+    parts = text.split(",")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        x_um, y_um = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a source position: give X,Y in um, e.g. --source 119,175") from None
+    if not (math.isfinite(x_um) and math.isfinite(y_um)):
+        raise argparse.ArgumentTypeError(f"{text!r}: X,Y must be finite numbers in um")
+    return (x_um, y_um)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,5 +104,10 @@ def format_table(summary: dict) -> str:
         lines.append(f"[{group}] success fraction {entry['success_fraction']:.2f} over "
                      f"{entry['members']} polic{'y' if entry['members'] == 1 else 'ies'}; "
                      f"counters {json.dumps(entry['safety_counters'])}")
+    if summary.get("sources_um"):
+        sources = ", ".join(f"({x:g}, {y:g})" for x, y in summary["sources_um"])
+        lines.append(f"sources (um): {sources}")
+    if summary.get("flow_converged") is False:
+        lines.append("WARNING: the flow did not converge (allowed by --allow-unconverged-flow)")
     lines.append(f"estimator: {summary['estimator']}")
     return "\n".join(lines)

@@ -14,11 +14,20 @@ here (stated also in every ``summary.json``):
   (default 60 s); the time to equilibrium is the first time the smoothed series comes within the
   band ``|D − D_eq| <= max(band_fraction·|D(0) − D_eq|, band_floor_um)`` (defaults 10 % and 1 µm).
   For D(t) = D_eq + (D0 − D_eq)·exp(−t/τ) this is τ·ln(1/band_fraction).
+* **Distances**: Euclidean from each robot to the *nearest* source of the chemical field, with
+  the minimum image in y (periodic domain).
+* **Repeats** (``combine_repeats``): a policy deployed R > 1 times succeeds when at least half
+  of its repeats succeed (a tie counts as success); robots_within_20um and
+  equilibrium_distance_um are the medians over the repeats, time_to_equilibrium_s the
+  nanmedian (repeats that never settle are ignored; NaN if none settles); success_fraction is
+  the mean of the repeats' success flags (also reported for R = 1).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -53,13 +62,51 @@ class MetricsConfig:
     def describe(self) -> str:
         """The estimator in words, for the output files."""
         return (
+            "distances = Euclidean distance from each robot to the nearest source of the "
+            "chemical field, minimum image in y; "
             f"equilibrium window = last {self.window_fraction:.0%} of the run; "
             f"robots_within_20um = median count within {self.success_radius_um} um over the window;"
             f" success = that count >= {self.required_robots}; equilibrium_distance_um = median of "
             f"the mean robot-source distance over the window; time_to_equilibrium_s = first time "
             f"the {self.smoothing_s} s running mean of that distance is within "
-            f"max({self.band_fraction}*|D(0)-D_eq|, {self.band_floor_um} um) of D_eq"
+            f"max({self.band_fraction}*|D(0)-D_eq|, {self.band_floor_um} um) of D_eq; "
+            + REPEAT_RULE
         )
+
+
+REPEAT_RULE = (
+    "repeats of a policy: success = at least half of the repeats succeed (a tie counts as "
+    "success); robots_within_20um = median over the repeats; equilibrium_distance_um = median "
+    "over the repeats; time_to_equilibrium_s = nanmedian over the repeats (repeats that never "
+    "settle are ignored); success_fraction = mean over the repeats of their success"
+)
+"""How ``combine_repeats`` turns the metrics of R repeats into one entry (part of the
+estimator text written into every summary)."""
+
+
+def combine_repeats(block: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """One policy's metrics from its repeats' metrics, by ``REPEAT_RULE``.
+
+    With one repeat its own metrics are kept; with several the combined values are returned
+    with the per-repeat metrics under ``"repeats"``. ``success_fraction`` is always added.
+    """
+    if not block:
+        raise ValueError("combine_repeats needs the metrics of at least one repeat")
+    successes = [bool(b["success"]) for b in block]
+    if len(block) == 1:
+        entry = dict(block[0])
+    else:
+        times = np.asarray([b["time_to_equilibrium_s"] for b in block], dtype=float)
+        entry = {
+            "success": bool(np.mean(successes) >= 0.5),
+            "robots_within_20um": float(np.median([b["robots_within_20um"] for b in block])),
+            "equilibrium_distance_um": float(np.median(
+                [b["equilibrium_distance_um"] for b in block])),
+            "time_to_equilibrium_s": (float(np.nanmedian(times)) if np.isfinite(times).any()
+                                      else float("nan")),
+            "repeats": list(block)}
+    entry["success_fraction"] = float(np.mean(successes))
+    return entry
 
 
 def periodic_distance_um(
@@ -70,6 +117,17 @@ def periodic_distance_um(
     dy = positions_um[..., 1] - source_um[1]
     dy = dy - height_um * np.round(dy / height_um)
     return np.hypot(dx, dy)
+
+
+def nearest_source_distance_um(
+    positions_um: np.ndarray, sources_um: Sequence[Sequence[float]], height_um: float
+) -> np.ndarray:
+    """Distance to the nearest of ``sources_um`` with the minimum image in y ([..., 2] -> [...])."""
+    sources = np.asarray(sources_um, dtype=float).reshape(-1, 2)
+    if sources.shape[0] == 0:
+        raise ValueError("at least one source is needed")
+    return np.min([periodic_distance_um(np.asarray(positions_um, dtype=float), tuple(s),
+                                        height_um) for s in sources], axis=0)
 
 
 def running_mean(series: np.ndarray, width: int) -> np.ndarray:

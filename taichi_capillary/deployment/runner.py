@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -10,11 +11,15 @@ import numpy as np
 import torch
 
 from taichi_capillary.config import ConfigError, require, to_dict
-from taichi_capillary.deployment.metrics import MetricsConfig, deployment_metrics
+from taichi_capillary.deployment.metrics import (
+    MetricsConfig,
+    combine_repeats,
+    deployment_metrics,
+)
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
 from taichi_capillary.geometry import mask_digest
 from taichi_capillary.io import atomic_h5, code_version, write_json
-from taichi_capillary.scene import Scene
+from taichi_capillary.scene import Scene, describe
 
 
 @dataclass(frozen=True)
@@ -32,7 +37,8 @@ class DeployConfig:
     seed: int = 0
     """Seed of the deployment environments and of the policies' action sampling."""
     task: ChemotaxisConfig = field(default_factory=ChemotaxisConfig)
-    """Robots and observation (reset rules are switched off during deployment)."""
+    """Robots and observation (reset rules are switched off during deployment). The sources
+    are the scene's: distances are measured to the nearest source of ``scene.field``."""
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
     """Estimators of the summary metrics."""
 
@@ -54,8 +60,9 @@ class DeployConfig:
 
 
 def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geometry: Any,
-                   transfer: bool) -> None:
-    """Refuse checkpoints trained for other robots or another geometry unless ``transfer``."""
+                   transfer: bool, sources_um: Any = None) -> None:
+    """Refuse checkpoints trained for other robots, another geometry or (when ``sources_um``
+    is given) other chemical sources, unless ``transfer``."""
     if transfer:
         return
     geometry_hash = mask_digest(geometry)
@@ -69,23 +76,52 @@ def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geome
             problems.append(f"geometry: trained on {payload.get('geometry')!r} "
                             f"(hash {payload.get('geometry_hash')}), deploying on "
                             f"{geometry.name!r} (hash {geometry_hash})")
+        trained_sources = payload["config"].get("scene", {}).get("sources_um")
+        if sources_um is not None and trained_sources is not None and not _same_sources(
+                trained_sources, sources_um):
+            problems.append(f"sources: trained with {_format_sources(trained_sources)}, "
+                            f"deploying with {_format_sources(sources_um)}")
         if problems:
             raise ConfigError(
                 f"checkpoint of member {payload.get('member')} does not match this deployment ("
                 + "; ".join(problems) + "). Pass --transfer to deploy it anyway (model transfer)")
 
 
+def _same_sources(a: Any, b: Any) -> bool:
+    a, b = np.asarray(a, dtype=float).reshape(-1, 2), np.asarray(b, dtype=float).reshape(-1, 2)
+    return a.shape == b.shape and bool(np.allclose(a, b, rtol=0.0, atol=1e-6))
+
+
+def _format_sources(sources: Any) -> str:
+    return ", ".join(f"({float(x):g}, {float(y):g})" for x, y in
+                     np.asarray(sources, dtype=float).reshape(-1, 2)) + " um"
+
+
+MEMBER_PARAMETERS = ("radius_um", "speed_bl_per_s", "flow_scale")
+"""Robot settings that may differ between the members of one deployment."""
+
+
 def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: DeployConfig,
-                  engine_factory: Any, progress: bool = True) -> dict[str, Any]:
-    """Run ``policy`` on ``members × repeats`` environments and return series and metrics."""
+                  engine_factory: Any, progress: bool = True,
+                  member_parameters: dict[str, Sequence[float]] | None = None,
+                  ) -> dict[str, Any]:
+    """Run ``policy`` on ``members × repeats`` environments and return series and metrics.
+
+    Distances are measured to the nearest source of ``scene.field`` (the field the robots
+    sense). ``member_parameters`` gives members their own robots (``radius_um``,
+    ``speed_bl_per_s``, ``flow_scale``: one value per member; unset ones are the task's),
+    e.g. the members of a mixed training population or the points of a model transfer."""
     from tqdm import tqdm
 
     task = config.task.without_resets()
     n_envs = members * config.repeats
-    env = ChemotaxisEnv(engine_factory(task, n_envs), task, scene.geometry.height_um)
+    env = ChemotaxisEnv(engine_factory(task, n_envs), task, scene.field)
     # Every member and every policy deployed with this config starts from the same R systems,
     # so that policies are compared on the same starts (paired comparison).
     env.set_parameters(seeds=env_seeds(config.seed, config.repeats).repeat(members))
+    settings = _member_settings(task, members, member_parameters)
+    env.set_parameters(**{key: torch.tensor(values, dtype=torch.float64).repeat_interleave(
+        config.repeats) for key, values in settings.items()})
     observation, _ = env.reset()
     decisions = int(round(config.duration_s / task.decision_interval_s))
     every = int(round(config.record_every_s / task.decision_interval_s))
@@ -102,8 +138,35 @@ def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: De
     time_s = np.asarray(times)
     distance = np.stack(distances)  # [frame, env, robot]
     per_env = [deployment_metrics(time_s, distance[:, e], config.metrics) for e in range(n_envs)]
+    for e, counters in enumerate(_env_counters(env)):
+        per_env[e]["counters"] = counters
     return {"time_s": time_s, "distance_um": distance, "trajectory_um": np.stack(trajectories),
-            "metrics": per_env, "counters": _counters(env)}
+            "metrics": per_env, "counters": _counters(env), "member_parameters": settings}
+
+
+def _member_settings(task: ChemotaxisConfig, members: int,
+                     given: dict[str, Sequence[float]] | None) -> dict[str, list[float]]:
+    """Each member's radius, speed and flow scale (the task's where not given)."""
+    given = dict(given or {})
+    unknown = sorted(set(given) - set(MEMBER_PARAMETERS))
+    if unknown:
+        raise ValueError(f"member_parameters takes {MEMBER_PARAMETERS}, not {unknown}")
+    settings = {}
+    for key in MEMBER_PARAMETERS:
+        values = [float(v) for v in given.get(key, [getattr(task, key)] * members)]
+        if len(values) != members:
+            raise ValueError(f"member_parameters[{key!r}] has {len(values)} values for "
+                             f"{members} members")
+        settings[key] = values
+    return settings
+
+
+def _env_counters(env: ChemotaxisEnv) -> list[dict[str, int]]:
+    """The engine's safety counters of each environment."""
+    counters = getattr(env.engine, "counters", {})
+    counters = dict(counters() if callable(counters) else counters)
+    tensors = {k: v.cpu() for k, v in counters.items() if torch.is_tensor(v) and v.dim() >= 1}
+    return [{k: int(v[e].sum()) for k, v in tensors.items()} for e in range(env.n_envs)]
 
 
 def _robot_positions(env: ChemotaxisEnv, n: int) -> np.ndarray:
@@ -118,19 +181,15 @@ def _counters(env: ChemotaxisEnv) -> dict[str, Any]:
 
 
 def summarise(per_env: list[dict[str, Any]], repeats: int) -> list[dict[str, Any]]:
-    """Per-member summaries: repeat metrics plus the success fraction over repeats."""
+    """Per-member summaries: the repeats combined by ``metrics.REPEAT_RULE`` (majority success,
+    medians, nanmedian time to equilibrium) plus the success fraction over repeats."""
     summaries = []
     for member in range(len(per_env) // repeats):
         block = per_env[member * repeats:(member + 1) * repeats]
-        entry = dict(block[0]) if repeats == 1 else {
-            "success": bool(np.mean([b["success"] for b in block]) >= 0.5),
-            "robots_within_20um": float(np.median([b["robots_within_20um"] for b in block])),
-            "equilibrium_distance_um": float(np.median(
-                [b["equilibrium_distance_um"] for b in block])),
-            "time_to_equilibrium_s": float(np.nanmedian(
-                [b["time_to_equilibrium_s"] for b in block])),
-            "repeats": block}
-        entry["success_fraction"] = float(np.mean([b["success"] for b in block]))
+        entry = combine_repeats(block)
+        if all("counters" in b for b in block):  # safety counters add up over the repeats
+            entry["counters"] = {k: sum(b["counters"][k] for b in block)
+                                 for k in block[0]["counters"]}
         summaries.append(entry)
     return summaries
 
@@ -139,6 +198,7 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
                   scene: Scene, sources: dict[str, Any]) -> dict[str, Any]:
     """``summary.json`` and ``deploy.h5`` (atomic) for a set of deployed policies."""
     out = Path(out)
+    scene_info = describe(scene)
     summary: dict[str, Any] = {
         "estimator": config.metrics.describe(),
         "config": to_dict(config),
@@ -147,14 +207,18 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
         "deployed": {group: sources[group].get("provenance", sources[group]["names"])
                      for group in results},
         "geometry": scene.geometry.name,
-        "source_um": list(config.task.source_um),
+        "sources_um": scene_info["sources_um"],
+        "flow_converged": scene_info["flow_converged"],
+        "scene_warnings": scene_info["warnings"],
         "policies": {},
     }
     for group, result in results.items():
         members = summarise(result["metrics"], config.repeats)
         names = sources[group]["names"]
-        for name, entry in zip(names, members, strict=True):
-            summary["policies"][name] = {**entry, "group": group}
+        parameters = result["member_parameters"]
+        for index, (name, entry) in enumerate(zip(names, members, strict=True)):
+            robots = {key: values[index] for key, values in parameters.items()}
+            summary["policies"][name] = {**entry, **robots, "group": group}
         summary.setdefault("groups", {})[group] = {
             "members": len(names),
             "success_fraction": float(np.mean([m["success_fraction"] for m in members])),
@@ -168,12 +232,15 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
         handle.create_dataset("mask", data=scene.geometry.mask.astype(np.uint8))
         handle.create_dataset("flow_speed", data=speed.astype(np.float32))
         handle.attrs["dx_um"] = scene.geometry.dx_um
-        handle.attrs["source_um"] = list(config.task.source_um)
+        handle.attrs["sources_um"] = np.asarray(scene_info["sources_um"], dtype=np.float64)
+        handle.attrs["flow_converged"] = bool(scene_info["flow_converged"])
         handle.attrs["estimator"] = summary["estimator"]
         for group, result in results.items():
             g = handle.create_group(group)
             g.attrs["names"] = list(sources[group]["names"])
             g.create_dataset("time_s", data=result["time_s"])
+            for key, values in result["member_parameters"].items():
+                g.create_dataset(key, data=np.asarray(values, dtype=np.float64))
             g.create_dataset("mean_distance_um", data=result["distance_um"].mean(axis=2))
             g.create_dataset("distance_um", data=result["distance_um"].astype(np.float32),
                              compression="gzip")

@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from taichi_capillary.config import from_mapping
+from taichi_capillary.config import ConfigError, from_mapping
 from taichi_capillary.deployment.metrics import MetricsConfig
 from taichi_capillary.deployment.policies import (
     LearnedPolicy,
@@ -48,8 +48,11 @@ def learned_group(paths: list[Path], repeats: int, seed: int, device: str,
     provenance = [{"name": name, "path": str(path), "episode": payload.get("episode"),
                    "reward": payload.get("reward"), "code_version": payload.get("code_version")}
                   for name, path, payload in zip(names, paths, payloads, strict=True)]
-    group = {"policy": LearnedPolicy(model, repeats, seed, names, device=device),
-             "names": names, "provenance": provenance}
+    policy = LearnedPolicy(model, repeats, seed, names,
+                           member_seeds=[int(p["seed"]) for p in payloads],
+                           normalisers=[p.get("observation_normaliser") for p in payloads],
+                           device=device)
+    group = {"policy": policy, "names": names, "provenance": provenance}
     return group, payloads
 
 
@@ -61,16 +64,19 @@ def baseline_groups(seed: int, device: str) -> dict[str, dict[str, Any]]:
 
 def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: DeployConfig,
                   device: str, out: Path, progress: bool = True) -> dict[str, Any]:
-    """Deploy each group ({"policy", "names"}) and write the outputs."""
+    """Deploy each group ({"policy", "names"}, optionally "member_parameters": per-member
+    robots, see ``deploy_policy``) and write the outputs."""
     factory = engine_factory(scene, device)
     results = {}
     for group, spec in groups.items():
         results[group] = deploy_policy(spec["policy"], group, len(spec["names"]), scene, config,
-                                       factory, progress=progress)
+                                       factory, progress=progress,
+                                       member_parameters=spec.get("member_parameters"))
     return write_outputs(out, results, config, scene, groups)
 
 
 def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
+    from taichi_capillary.field import SourcePlacementError
     from taichi_capillary.runtime import init_taichi, resolve_arch, torch_device
     from taichi_capillary.scene import build_scene, scene_geometry
 
@@ -90,15 +96,27 @@ def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
         scene_values["geometry"] = args.geometry
     if args.flow is not None:
         scene_values["flow"] = args.flow
+    if args.source:
+        scene_values["sources_um"] = tuple(tuple(s) for s in args.source)
+    if getattr(args, "allow_unconverged_flow", False):
+        scene_values["allow_unconverged_flow"] = True
     scene_config = from_mapping(SceneConfig, scene_values)
     metrics = MetricsConfig(required_robots=math.ceil(0.8 * task.n_robots))
     config = DeployConfig(duration_s=args.duration_s, repeats=args.repeats,
                           record_every_s=args.record_every_s, seed=args.seed, task=task,
                           metrics=metrics)
     if payloads:
-        check_transfer(payloads, task, scene_geometry(scene_config), args.transfer)
+        check_transfer(payloads, task, scene_geometry(scene_config), args.transfer,
+                       sources_um=scene_config.sources_um)
     init_taichi(args.arch, threads=args.threads)
-    scene = build_scene(scene_config, arch=args.arch, progress=not args.no_progress)
+    try:
+        scene = build_scene(scene_config, arch=args.arch, progress=not args.no_progress)
+    except SourcePlacementError as error:
+        origin = "--source" if args.source else (
+            "the checkpoint's training scene" if payloads else "the default (119, 175) um")
+        raise ConfigError(f"{error}. The source(s) came from {origin}; give the sources of "
+                          "this bed with --source X,Y (um, origin at the bottom-left, y up), "
+                          "once per source") from None
     if learned is not None:
         groups = {"learned": learned}
     else:

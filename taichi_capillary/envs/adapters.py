@@ -29,7 +29,7 @@ def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> tuple[Chemo
         scene = build_scene(progress=False)
     # The adapters run single episodes; the system resets happen through reset().
     config = config.without_resets()
-    core = ChemotaxisEnv(make_engine(scene, config, 1, device), config, scene.geometry.height_um)
+    core = ChemotaxisEnv(make_engine(scene, config, 1, device), config, scene.field)
     bound = config.observation_weight * config.concentration_scale * float(
         np.max(scene.field.concentration))
     return core, bound

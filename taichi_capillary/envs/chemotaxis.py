@@ -60,8 +60,6 @@ class ChemotaxisConfig:
     """Reference height of the drift rule (paper: −0.4 × 184 µm)."""
     drift_reset_robots: int = 2
     """A system is reset when this many robots are below the drift threshold."""
-    source_um: tuple[float, float] = (119.0, 175.0)
-    """Chemical source used for distances in ``info`` (the field itself is precomputed)."""
     system: dict[str, Any] = field(default_factory=dict)
     """Extra options for the particle engine's SystemConfig (e.g. rbc_area_fraction, dt_s)."""
 
@@ -101,18 +99,37 @@ class ChemotaxisEnv:
         engine: a ``ParticleEngine`` with ``n_envs`` environments whose first ``n_robots``
             particles are robots.
         config: the task.
-        height_um: domain height (for minimum-image distances).
+        field: the chemical field the engine samples (``scene.field``, a ``ChemicalField``). Its
+            ``sources_um`` are where the robots are scored against: ``robot_distance_um`` is
+            the distance to the nearest of them. The y period is the engine's domain height.
     """
 
     metadata = {"autoreset_mode": "disabled"}
 
-    def __init__(self, engine: Any, config: ChemotaxisConfig, height_um: float) -> None:
+    def __init__(self, engine: Any, config: ChemotaxisConfig, field: Any) -> None:
+        if not hasattr(field, "sources_um"):
+            raise TypeError(
+                f"ChemotaxisEnv needs the chemical field the engine samples (scene.field), got "
+                f"{type(field).__name__}: distances are measured to that field's sources, so "
+                "that the robots are scored against the sources they sense; the domain height "
+                "comes from the engine")
         self.engine = engine
         self.config = config
-        self.height_um = float(height_um)
+        self.height_um = float(engine.height_um)
+        field_height = getattr(field, "height_um", None)
+        if field_height is not None and abs(float(field_height) - self.height_um) > (
+                1e-3 * self.height_um):
+            raise ValueError(f"the chemical field is {float(field_height):.3f} um high but the "
+                             f"engine's domain is {self.height_um:.3f} um; pass the field the "
+                             "engine was built with (scene.field)")
+        sources = np.asarray(field.sources_um, dtype=np.float64).reshape(-1, 2)
+        require(sources.shape[0] >= 1, "the chemical field has no sources")
+        self.sources_um: tuple[tuple[float, float], ...] = tuple(
+            (float(x), float(y)) for x, y in sources)
         self.n_envs = int(engine.n_envs)
         self.n_robots = config.n_robots
         self.device = torch.device(engine.device)
+        self._sources = torch.as_tensor(sources, dtype=torch.float64, device=self.device)
         steps = config.decision_interval_s / engine.config.dt_s
         require(abs(steps - round(steps)) < 1e-6,
                 f"decision_interval_s ({config.decision_interval_s}) must be a whole number of "
@@ -227,12 +244,13 @@ class ChemotaxisEnv:
         return mask
 
     def robot_distance_um(self) -> torch.Tensor:
-        """Robot-source distance [envs, robots] with the minimum image in y."""
+        """Distance [envs, robots] (float64) from each robot to the nearest source of the field,
+        Euclidean with the minimum image in y."""
         position = self.engine.position_um[:, : self.n_robots].to(torch.float64)
-        dx = position[..., 0] - self.config.source_um[0]
-        dy = position[..., 1] - self.config.source_um[1]
+        dx = position[..., None, 0] - self._sources[:, 0]
+        dy = position[..., None, 1] - self._sources[:, 1]
         dy = dy - self.height_um * torch.round(dy / self.height_um)
-        return torch.hypot(dx, dy)
+        return torch.hypot(dx, dy).amin(dim=-1)
 
     # -- state for resuming ---------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
