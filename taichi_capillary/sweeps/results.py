@@ -84,6 +84,14 @@ def peclet_numbers(radius_um: np.ndarray, speed_bl: np.ndarray) -> dict[str, np.
     return out
 
 
+def _nanmean(values: np.ndarray) -> np.ndarray:
+    """Mean over the last axis ignoring NaN; NaN (without a warning) where all are NaN."""
+    finite = np.isfinite(values)
+    count = finite.sum(axis=-1)
+    total = np.where(finite, values, 0.0).sum(axis=-1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
 def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.ndarray]:
     """Per-member arrays [radius, speed, member] and per-point arrays [radius, speed]."""
     shape = (len(sweep.radii_um), len(sweep.speeds_bl_per_s), sweep.members_per_point)
@@ -110,10 +118,7 @@ def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.
     for i, j in np.ndindex(*shape[:2]):
         low[i, j], high[i, j] = wilson_interval(int(successes[i, j]), int(members[i, j]))
     settled = np.sum(np.isfinite(arrays["time_to_equilibrium_s"]), axis=2)
-    with np.errstate(invalid="ignore"):
-        time_eq = np.nanmean(np.where(settled[..., None] > 0, arrays["time_to_equilibrium_s"],
-                                      0.0), axis=2)
-    time_eq = np.where(settled > 0, time_eq, np.nan)
+    time_eq = _nanmean(arrays["time_to_equilibrium_s"])
     steps = np.nansum(arrays["robot_steps"], axis=2)
     pushbacks = np.nansum(arrays["wall_pushbacks"], axis=2)
     caps = np.nansum(arrays["displacement_caps"], axis=2)
@@ -128,8 +133,8 @@ def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.
         "members": members, "successes": successes,
         "success_probability": successes / np.maximum(members, 1),
         "ci_low": low, "ci_high": high,
-        "cumulative_reward": np.nanmean(arrays["cumulative_reward"], axis=2),
-        "equilibrium_distance_um": np.nanmean(arrays["equilibrium_distance_um"], axis=2),
+        "cumulative_reward": _nanmean(arrays["cumulative_reward"]),
+        "equilibrium_distance_um": _nanmean(arrays["equilibrium_distance_um"]),
         "time_to_equilibrium_s": time_eq, "settled_members": settled,
         "wall_pushbacks": pushbacks, "displacement_caps": caps,
         "flagged": rate > sweep.flag_counter_rate,

@@ -100,7 +100,7 @@ def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any,
     config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
                           record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
                           task=sweep.task, trajectory_envs=0)
-    group["env_parameters"] = {name: [float(t[name]) for t in tasks]
+    group["member_parameters"] = {name: [float(t[name]) for t in tasks]
                                for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
     return deploy_groups({"learned": group}, scene, config, device, out, progress=False)
 

@@ -117,7 +117,7 @@ def _deploy_batch(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     names = [f"point_{slot:03d}" for slot in range(len(points))]
     group["names"] = names
     group["policy"].names = names
-    group["env_parameters"] = {"radius_um": [r for r, _ in points],
+    group["member_parameters"] = {"radius_um": [r for r, _ in points],
                                "speed_bl_per_s": [v for _, v in points],
                                "flow_scale": [sweep.task.flow_scale] * len(points)}
     config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=repeats,

@@ -1,0 +1,133 @@
+"""Sweep throughput: trainings per hour, 1 vs 2 workers, and the projected cost of a preset.
+
+Each worker is a process that trains one shard-sized mixed population (members spread over
+the quick grid's radii and speeds) for a few timed episodes after a warm-up, then deploys the
+members for a short timed deployment. The benchmark runs one worker with all threads, then
+``--workers`` workers with the threads split between them, at the same time, and reports
+
+* member-episodes per second and paper-length (10,000-episode) trainings per hour,
+* simulated deployment seconds per wall second (member-seconds/s),
+* the scaling from 1 to W workers (same run, so the same machine state),
+* the projected wall time of a preset (default ``paper``: 1,680 trainings of 10,000 episodes
+  and 1,680 deployments of 2 h) on this machine and on M such machines.
+
+    python benchmarks/sweep.py [--members 24] [--episodes 10] [--deploy-s 20] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+
+def worker(args: argparse.Namespace) -> None:
+    """One process: train and deploy a shard-sized population, print timings as JSON."""
+    import tempfile
+    from pathlib import Path
+
+    import torch
+
+    from taichi_capillary.runtime import init_taichi, torch_device
+    from taichi_capillary.scene import build_scene
+    from taichi_capillary.sweeps import sweep_config
+    from taichi_capillary.sweeps.shard import deploy_members
+    from taichi_capillary.training import Member, Trainer
+
+    torch.set_num_threads(args.threads)
+    init_taichi(args.arch, threads=args.threads)
+    sweep = sweep_config("quick", episodes=args.warmup + args.episodes,
+                         deploy_duration_s=args.deploy_s, members_per_shard=args.members)
+    plan = sweep.members()
+    members = [Member(m["radius_um"], m["speed_bl_per_s"], seed=m["seed"] + args.index)
+               for m in (plan * (args.members // len(plan) + 1))[: args.members]]
+    config = sweep.shard_config(members)
+    scene = build_scene(config.scene, arch=args.arch, progress=False)
+    with tempfile.TemporaryDirectory() as folder:
+        trainer = Trainer(config, Path(folder) / "train", scene, device=torch_device())
+        trainer.train(progress=False, stop_after_episodes=args.warmup)
+        tic = time.perf_counter()
+        trainer.train(progress=False)
+        train_s = time.perf_counter() - tic
+        tic = time.perf_counter()
+        deploy_members(sweep, Path(folder) / "train", Path(folder) / "deploy", scene,
+                       torch_device())
+        deploy_s = time.perf_counter() - tic
+    print(json.dumps({"member_episodes": args.members * args.episodes, "train_s": train_s,
+                      "member_deploy_s": args.members * args.deploy_s, "deploy_s": deploy_s}))
+
+
+def launch(workers: int, threads: int, args: argparse.Namespace) -> dict[str, float]:
+    """Run ``workers`` worker processes at once; aggregate rates."""
+    commands = [[sys.executable, __file__, "--worker", "--index", str(k), "--threads",
+                 str(threads), "--members", str(args.members), "--episodes",
+                 str(args.episodes), "--warmup", str(args.warmup), "--deploy-s",
+                 str(args.deploy_s), "--arch", args.arch] for k in range(workers)]
+    processes = [subprocess.Popen(c, stdout=subprocess.PIPE, text=True) for c in commands]
+    results = []
+    for process in processes:
+        stdout, _ = process.communicate()
+        if process.returncode:
+            raise SystemExit(f"worker failed ({process.returncode})")
+        results.append(json.loads(stdout.strip().splitlines()[-1]))
+    # Rates add up only while the workers overlap; the slowest worker bounds the phase.
+    train = sum(r["member_episodes"] for r in results) / max(r["train_s"] for r in results)
+    deploy = sum(r["member_deploy_s"] for r in results) / max(r["deploy_s"] for r in results)
+    return {"workers": workers, "threads": threads, "member_episodes_per_s": train,
+            "trainings_per_hour": train * 3600 / 10_000, "deploy_member_s_per_s": deploy}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--members", type=int, default=24, help="members per shard")
+    parser.add_argument("--episodes", type=int, default=10, help="timed episodes")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed episodes (compilation)")
+    parser.add_argument("--deploy-s", type=float, default=20.0,
+                        help="simulated seconds of the timed deployment")
+    parser.add_argument("--workers", type=int, default=2, help="workers of the second case")
+    parser.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                        help="threads of this machine to use")
+    parser.add_argument("--preset", default="paper", help="preset whose cost is projected")
+    parser.add_argument("--machines", type=int, default=8,
+                        help="also project the cost on this many such machines")
+    parser.add_argument("--arch", default="cpu", choices=["cpu", "cuda"])
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--index", type=int, default=0, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        worker(args)
+        return
+
+    from taichi_capillary.sweeps import sweep_config
+
+    one = launch(1, args.threads, args)
+    many = launch(args.workers, max(1, args.threads // args.workers), args)
+    best = max((one, many), key=lambda r: r["member_episodes_per_s"])
+    for row in (one, many):
+        print(f"{row['workers']} worker(s) x {row['threads']} thread(s): "
+              f"{row['member_episodes_per_s']:.1f} member-episodes/s = "
+              f"{row['trainings_per_hour']:.1f} paper-length trainings/h; deployment "
+              f"{row['deploy_member_s_per_s']:.0f} simulated member-s per s")
+    print(f"scaling 1 -> {args.workers} workers: training "
+          f"{many['member_episodes_per_s'] / one['member_episodes_per_s']:.2f}x, deployment "
+          f"{many['deploy_member_s_per_s'] / one['deploy_member_s_per_s']:.2f}x")
+    preset = sweep_config(args.preset)
+    trainings = len(preset.members())
+    train_h = trainings * preset.episodes / best["member_episodes_per_s"] / 3600
+    deploy_rate = max(one["deploy_member_s_per_s"], many["deploy_member_s_per_s"])
+    deploy_h = trainings * preset.deploy_duration_s / deploy_rate / 3600
+    total = train_h + deploy_h
+    print(f"projected '{args.preset}' preset ({trainings} trainings x {preset.episodes} "
+          f"episodes, {preset.deploy_duration_s:g} s deployments): training {train_h:.1f} h + "
+          f"deployment {deploy_h:.1f} h = {total:.1f} h on this machine, "
+          f"{total / args.machines:.1f} h on {args.machines} such machines")
+
+
+if __name__ == "__main__":
+    main()

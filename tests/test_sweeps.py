@@ -1,0 +1,203 @@
+"""Phase-diagram sweeps: plan, seeds, shards, executors, results, transfer, figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_capillary.config import ConfigError
+from taichi_capillary.sweeps import ExecutorConfig, collect, run_shards, sweep_config
+from taichi_capillary.sweeps.results import tabulate, wilson_interval
+from taichi_capillary.sweeps.shard import shard_folder
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _tiny(**overrides):
+    return sweep_config("tiny", **overrides)
+
+
+def _member_results(out: Path) -> list[dict]:
+    records = []
+    for path in sorted((out / "shards").glob("shard_*/result.json")):
+        records.extend(json.loads(path.read_text())["members"])
+    return sorted(records, key=lambda r: (r["point"], r["replicate"]))
+
+
+def test_paper_preset_is_the_spec_grid() -> None:
+    paper = sweep_config("paper")
+    assert paper.radii_um == (0.5, 0.9, 1.4, 1.8, 2.2, 2.6, 3.0)
+    assert paper.speeds_bl_per_s == (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
+    assert (paper.members_per_point, paper.episodes, paper.deploy_duration_s) == (
+        30, 10000, 7200.0)
+    assert len(paper.members()) == 1680
+    assert paper.task.n_robots == 10
+
+
+def test_member_seeds_depend_on_point_and_replicate_only() -> None:
+    sweep = sweep_config("quick")
+    seeds = [m["seed"] for m in sweep.members()]
+    assert len(set(seeds)) == len(seeds)
+    # Another grid and another shard size: the shared members keep their seeds.
+    other = sweep_config("quick", radii_um=(3.0, 1.4), members_per_shard=5)
+    mine = {(m["radius_um"], m["speed_bl_per_s"], m["replicate"]): m["seed"]
+            for m in sweep.members()}
+    for m in other.members():
+        assert m["seed"] == mine[(m["radius_um"], m["speed_bl_per_s"], m["replicate"])]
+    assert sweep_config("quick", seed=1).members()[0]["seed"] != seeds[0]
+
+
+def test_shards_cover_every_member_once() -> None:
+    sweep = sweep_config("quick", members_per_shard=7)
+    shards = sweep.shards()
+    assert all(len(s) <= 7 for s in shards)
+    flat = [(m["point"], m["replicate"]) for s in shards for m in s]
+    assert sorted(flat) == sorted((m["point"], m["replicate"]) for m in sweep.members())
+    assert len(shards) == math.ceil(len(sweep.members()) / 7)
+
+
+def test_bad_sweep_settings_say_what_is_wrong() -> None:
+    with pytest.raises(ConfigError, match="preset"):
+        sweep_config("huge")
+    with pytest.raises(ConfigError, match="radii_um"):
+        sweep_config("tiny", radii_um=(1.0, 1.0))
+    with pytest.raises(ConfigError, match="unknown key"):
+        sweep_config("tiny", {"radius": 3})
+    with pytest.raises(ConfigError, match="the sweep sets them"):
+        sweep_config("tiny", {"train": {"episodes": 3}})
+    with pytest.raises(ConfigError, match="unknown key"):
+        sweep_config("tiny", {"train": {"ppo": {"epoch": 3}}})
+
+
+@pytest.mark.parametrize(("successes", "trials", "low", "high"), [
+    (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0), (5, 10, 0.2366, 0.7634),
+    (3, 30, 0.0346, 0.2562)])
+def test_wilson_interval_matches_tabulated_values(successes, trials, low, high) -> None:
+    # Values of the Wilson score interval at z = 1.96 (e.g. Newcombe 1998, Table I method 3;
+    # 5/10: 0.2366-0.7634, 0/10: 0-0.2775).
+    got = wilson_interval(successes, trials)
+    assert got == pytest.approx((low, high), abs=5e-4)
+
+
+def test_point_statistics_from_member_records() -> None:
+    sweep = sweep_config("tiny", members_per_point=3)
+    records = []
+    for point, (radius, speed) in enumerate(sweep.points):
+        for replicate in range(3):
+            records.append({"point": point, "radius_um": radius, "speed_bl_per_s": speed,
+                            "replicate": replicate, "seed": 7, "success": replicate < point + 1,
+                            "cumulative_reward": 10.0 * replicate,
+                            "equilibrium_distance_um": 5.0 + replicate,
+                            "time_to_equilibrium_s": [1.0, float("nan"), 3.0][replicate],
+                            "robots_within_20um": 8.0, "robot_steps": 1000,
+                            "counters": {"wall_pushbacks": point, "displacement_caps": 0}})
+    table = tabulate(records, sweep)
+    np.testing.assert_array_equal(table["successes"][:, 0], [1, 2])
+    np.testing.assert_allclose(table["success_probability"][:, 0], [1 / 3, 2 / 3])
+    np.testing.assert_allclose(table["cumulative_reward"][:, 0], [10.0, 10.0])
+    np.testing.assert_allclose(table["equilibrium_distance_um"][:, 0], [6.0, 6.0])
+    np.testing.assert_allclose(table["time_to_equilibrium_s"][:, 0], [2.0, 2.0])
+    np.testing.assert_array_equal(table["settled_members"][:, 0], [2, 2])
+    np.testing.assert_array_equal(table["flagged"][:, 0], [False, True])
+    assert table["ci_low"][0, 0] == pytest.approx(wilson_interval(1, 3)[0])
+    # Pe_t = v 2a / D_t with D_t = kT / (6 pi mu a), v = n 2a
+    kt = 1.380649e-23 * 310.15
+    radius, speed = sweep.radii_um[1], sweep.speeds_bl_per_s[0]
+    d_t = kt / (6 * math.pi * 0.89e-3 * radius * 1e-6) * 1e12
+    assert table["pe_t_water"][1, 0] == pytest.approx(speed * (2 * radius) ** 2 / d_t)
+
+
+@pytest.fixture(scope="module")
+def tiny_local(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sweep") / "local"
+    subprocess.run([sys.executable, str(ROOT / "sweeps" / "phase_diagram.py"), "--preset",
+                    "tiny", "--threads", "1", "--no-progress", "--out", str(out)],
+                   check=True, timeout=600)
+    return out
+
+
+def test_tiny_sweep_writes_the_phase_diagram(tiny_local) -> None:
+    sweep = sweep_config("tiny")
+    with (tiny_local / "summary.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == len(sweep.points)
+    assert {float(r["radius_um"]) for r in rows} == set(sweep.radii_um)
+    records = _member_results(tiny_local)
+    assert len(records) == len(sweep.members())
+    for record, member in zip(records, sweep.members(), strict=True):
+        assert record["seed"] == member["seed"]
+        run = shard_folder(tiny_local, record["point"]) / "train"
+        metrics = list(csv.DictReader((run / "metrics.csv").open()))
+        assert float(metrics[0]["radius_um"]) == member["radius_um"]
+        assert record["cumulative_reward"] == pytest.approx(
+            sum(float(m["reward"]) for m in metrics))
+    import h5py
+
+    with h5py.File(tiny_local / "phase_diagram.h5", "r") as handle:
+        assert handle["member_success"].shape == (2, 1, 1)
+        assert "config" in handle.attrs
+
+
+def test_a_complete_shard_is_skipped_and_a_lost_one_redone(tiny_local, tmp_path) -> None:
+    import shutil
+
+    out = tmp_path / "again"
+    shutil.copytree(tiny_local, out)
+    before = _member_results(out)
+    shutil.rmtree(shard_folder(out, 1))
+    ran = run_shards(_tiny(), out, ExecutorConfig(threads=1), progress=False)
+    assert ran == [1]
+    assert _member_results(out) == before
+    assert run_shards(_tiny(), out, ExecutorConfig(threads=1), progress=False) == []
+    collect(out)
+    with pytest.raises(ConfigError, match="different sweep"):
+        run_shards(_tiny(seed=3), out, ExecutorConfig(threads=1), progress=False)
+
+
+def test_ray_and_submitit_give_the_same_members_as_local(tiny_local, tmp_path) -> None:
+    pytest.importorskip("ray")
+    pytest.importorskip("submitit")
+    ray_out, slurm_out = tmp_path / "ray", tmp_path / "slurm"
+    run_shards(_tiny(), ray_out, ExecutorConfig(executor="ray", threads=1), progress=False)
+    run_shards(_tiny(), slurm_out, ExecutorConfig(executor="slurm", threads=1,
+                                                  slurm_cluster="local"), progress=False)
+    local = _member_results(tiny_local)
+    assert _member_results(ray_out) == local
+    assert _member_results(slurm_out) == local
+
+
+def test_transfer_deploys_one_policy_at_every_point(tiny_local, tmp_path) -> None:
+    from taichi_capillary.sweeps.transfer import run_transfer
+
+    checkpoint = shard_folder(tiny_local, 0) / "train" / "checkpoints" / "member_000.pt"
+    sweep = _tiny(speeds_bl_per_s=(1.0, 2.5))
+    table = run_transfer(checkpoint, sweep, tmp_path / "transfer", deployments=2,
+                         threads=1, progress=False)
+    assert table["members"].shape == (2, 2)
+    np.testing.assert_array_equal(table["members"], 2)
+    assert np.all(np.isnan(table["cumulative_reward"]))
+    assert np.all(np.isfinite(table["equilibrium_distance_um"]))
+    # Distances differ between points: the robots really changed size and speed.
+    assert len(np.unique(np.round(table["member_equilibrium_distance_um"], 6))) > 1
+    again = run_transfer(checkpoint, sweep, tmp_path / "transfer", deployments=2, threads=1,
+                         progress=False)
+    np.testing.assert_array_equal(again["member_equilibrium_distance_um"],
+                                  table["member_equilibrium_distance_um"])
+
+
+def test_phase_diagram_figures_draw(tiny_local, tmp_path) -> None:
+    from PIL import Image
+
+    for script in ("fig2_phase_diagram.py", "fig2_peclet.py"):
+        out = tmp_path / f"{script}.png"
+        subprocess.run([sys.executable, str(ROOT / "figures" / script), str(tiny_local),
+                        "--out", str(out)], check=True, timeout=120)
+        with Image.open(out) as image:
+            assert image.size[0] > 600 and image.size[1] > 300
