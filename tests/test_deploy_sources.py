@@ -196,3 +196,24 @@ def test_checkpoint_deployed_for_other_sources_needs_transfer(default_scene, def
     assert main([*arguments, "--transfer", "--out", str(tmp_path / "out")]) == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["sources_um"] == [[36.3, 60.0]]
+
+
+def test_trained_checkpoint_deploys_on_another_bed_only_with_transfer(
+        image_bed, default_scene, taichi_cpu, tmp_path, capsys) -> None:
+    path = tmp_path / "member.pt"
+    torch.save(_legacy_payload(default_scene, (119.0, 175.0)), path)
+    arguments = _deploy_arguments(image_bed, tmp_path / "refused", "--checkpoint", str(path),
+                                  "--source", "12,20")
+    assert main(arguments) == 2
+    assert "geometry" in capsys.readouterr().err
+    out = tmp_path / "transferred"
+    assert main(_deploy_arguments(image_bed, out, "--checkpoint", str(path), "--source",
+                                  "12,20", "--transfer")) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["geometry"] == str(image_bed) and summary["sources_um"] == [[12.0, 20.0]]
+    with h5py.File(out / "deploy.h5", "r") as handle:
+        distance = handle["learned/distance_um"][...]
+        trajectory = handle["learned/trajectory_um"][...]
+        height = handle["mask"].shape[0] * float(handle.attrs["dx_um"])
+    np.testing.assert_allclose(distance, _nearest_distance(trajectory.astype(float),
+                                                           [(12.0, 20.0)], height), atol=1e-3)
