@@ -152,13 +152,32 @@ def test_a_complete_shard_is_skipped_and_a_lost_one_redone(tiny_local, tmp_path)
     shutil.copytree(tiny_local, out)
     before = _member_results(out)
     shutil.rmtree(shard_folder(out, 1))
-    ran = run_shards(_tiny(), out, ExecutorConfig(threads=1), progress=False)
+    # in this process: 2 threads like the session's Taichi (the local sweep ran with 1)
+    ran = run_shards(_tiny(), out, ExecutorConfig(threads=2), progress=False)
     assert ran == [1]
     assert _member_results(out) == before
-    assert run_shards(_tiny(), out, ExecutorConfig(threads=1), progress=False) == []
+    assert run_shards(_tiny(), out, ExecutorConfig(threads=2), progress=False) == []
     collect(out)
     with pytest.raises(ConfigError, match="different sweep"):
-        run_shards(_tiny(seed=3), out, ExecutorConfig(threads=1), progress=False)
+        run_shards(_tiny(seed=3), out, ExecutorConfig(threads=2), progress=False)
+
+
+def test_deployment_batches_do_not_change_member_results(taichi_cpu, default_scene,
+                                                         tmp_path) -> None:
+    from taichi_capillary.sweeps.shard import deploy_members
+
+    sweep = _tiny(members_per_shard=2)
+    out = tmp_path / "sweep"
+    run_shards(sweep, out, ExecutorConfig(threads=2), progress=False)
+    folder = shard_folder(out, 0)
+    together = deploy_members(sweep, folder / "train", tmp_path / "together", default_scene,
+                              "cpu", batch_members=2)
+    alone = deploy_members(sweep, folder / "train", tmp_path / "alone", default_scene, "cpu",
+                           batch_members=1)
+    assert len(list((tmp_path / "alone").glob("batch_*"))) == 2
+    assert together["policies"] == alone["policies"]
+    assert together["policies"]["member_000"]["radius_um"] == sweep.radii_um[0]
+    assert together["policies"]["member_001"]["radius_um"] == sweep.radii_um[1]
 
 
 def test_ray_and_submitit_give_the_same_members_as_local(tiny_local, tmp_path) -> None:
@@ -179,14 +198,14 @@ def test_transfer_deploys_one_policy_at_every_point(tiny_local, tmp_path) -> Non
     checkpoint = shard_folder(tiny_local, 0) / "train" / "checkpoints" / "member_000.pt"
     sweep = _tiny(speeds_bl_per_s=(1.0, 2.5))
     table = run_transfer(checkpoint, sweep, tmp_path / "transfer", deployments=2,
-                         threads=1, progress=False)
+                         threads=2, progress=False)
     assert table["members"].shape == (2, 2)
     np.testing.assert_array_equal(table["members"], 2)
     assert np.all(np.isnan(table["cumulative_reward"]))
     assert np.all(np.isfinite(table["equilibrium_distance_um"]))
     # Distances differ between points: the robots really changed size and speed.
     assert len(np.unique(np.round(table["member_equilibrium_distance_um"], 6))) > 1
-    again = run_transfer(checkpoint, sweep, tmp_path / "transfer", deployments=2, threads=1,
+    again = run_transfer(checkpoint, sweep, tmp_path / "transfer", deployments=2, threads=2,
                          progress=False)
     np.testing.assert_array_equal(again["member_equilibrium_distance_um"],
                                   table["member_equilibrium_distance_um"])

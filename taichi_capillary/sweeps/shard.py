@@ -3,7 +3,7 @@
 A shard's folder ``DIR/shards/shard_KKKK/`` holds
 
     train/         an ordinary training run folder (resumable)
-    deploy/        summary.json and deploy.h5 of the members' deployment
+    deploy/        batch_KKK/summary.json and deploy.h5 of the members' deployments
     progress.json  episodes done (read by the sweep's progress display)
     result.json    one record per member: point, replicate, seed, cumulative training reward,
                    deployment metrics and safety counters
@@ -16,6 +16,7 @@ picklable arguments and returns the folder, so any executor (processes, Ray, SLU
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -84,9 +85,17 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
     return str(folder)
 
 
-def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any,
-                   device: str) -> dict[str, Any]:
-    """Deploy every member's best checkpoint of ``run`` at its own radius and speed."""
+DEPLOY_BATCH_MEMBERS = 8
+"""Members deployed together; each batch is kept when done, so an interrupted shard repeats at
+most one batch of deployments. Members are independent of the batch they are deployed in
+(own action generator, environments seeded by the deployment seed), so the batch size does
+not change any result."""
+
+
+def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any, device: str,
+                   batch_members: int = DEPLOY_BATCH_MEMBERS) -> dict[str, Any]:
+    """Deploy every member's best checkpoint of ``run`` at its own radius and speed, in batches
+    of ``batch_members`` (``out/batch_KKK/``); returns the merged per-member summaries."""
     from taichi_capillary.deployment.runner import DeployConfig
     from taichi_capillary.deployment.service import (
         deploy_groups,
@@ -95,14 +104,23 @@ def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any,
     )
 
     paths = run_checkpoints(run)
-    group, payloads = learned_group(paths, repeats=1, seed=sweep.seed, device=device)
-    tasks = [p["config"]["task"] for p in payloads]
     config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
                           record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
                           task=sweep.task, trajectory_envs=0)
-    group["member_parameters"] = {name: [float(t[name]) for t in tasks]
-                               for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
-    return deploy_groups({"learned": group}, scene, config, device, out, progress=False)
+    policies: dict[str, Any] = {}
+    for index, start in enumerate(range(0, len(paths), batch_members)):
+        folder = out / f"batch_{index:03d}"
+        summary_path = folder / "summary.json"  # written last: the batch's completion marker
+        if not summary_path.exists():
+            group, payloads = learned_group(paths[start:start + batch_members], repeats=1,
+                                            seed=sweep.seed, device=device)
+            tasks = [p["config"]["task"] for p in payloads]
+            group["member_parameters"] = {
+                name: [float(t[name]) for t in tasks]
+                for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
+            deploy_groups({"learned": group}, scene, config, device, folder, progress=False)
+        policies.update(json.loads(summary_path.read_text())["policies"])
+    return {"policies": policies}
 
 
 def member_records(rows: list[dict[str, Any]], run: Path, deployment: dict[str, Any],
