@@ -55,21 +55,24 @@ def draw(table: dict[str, np.ndarray], out: Path, title: str = "") -> None:
                 for j in range(len(speeds)):
                     ax.text(i, j, f"{int(table['successes'][i, j])}/"
                                   f"{int(table['members'][i, j])}",
-                            ha="center", va="center", fontsize=7,
-                            color="white" if values[j, i] < 0.5 else "black")
+                            ha="center", va="center", fontsize=7, color="black")
         if not finite.any():
             ax.text(0.5, 0.5, "not available", transform=ax.transAxes, ha="center")
         flagged = table.get("flagged")
-        if flagged is not None:
-            for i, j in zip(*np.nonzero(flagged), strict=True):
-                ax.plot(i, j, marker="x", color="red", markersize=8)
+        if flagged is not None and flagged.any():
+            i, j = np.nonzero(flagged)
+            ax.plot(i + 0.35, j + 0.35, marker="x", color="red", markersize=7, linestyle="none",
+                    label="safety counters above threshold")
         style.grid_axes(ax, radii, speeds)
         style.peclet_lines(ax, radii, speeds)
         ax.set_xlim(-0.5, len(radii) - 0.5)
         ax.set_ylim(-0.5, len(speeds) - 0.5)
         ax.set_title(label)
         fig.colorbar(image, ax=ax, shrink=0.85)
-    axes.flat[0].legend(loc="upper left", framealpha=0.6)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 5),
+                   facecolor="0.85")
     if title:
         fig.suptitle(title)
     style.save(fig, out)
@@ -83,7 +86,8 @@ def main() -> None:
     args = parser.parse_args()
     table = read(args.folder)
     members = int(np.max(table["members"]))
-    draw(table, args.out, f"{args.folder.name}: {members} members per point")
+    draw(table, args.out, f"{args.folder.name}: {members} member{'s' if members != 1 else ''} "
+                          "per point")
     print(f"wrote {args.out}")
 
 

@@ -96,7 +96,7 @@ def test_point_statistics_from_member_records() -> None:
                             "cumulative_reward": 10.0 * replicate,
                             "equilibrium_distance_um": 5.0 + replicate,
                             "time_to_equilibrium_s": [1.0, float("nan"), 3.0][replicate],
-                            "robots_within_20um": 8.0, "robot_steps": 1000,
+                            "robots_within_20um": 8.0, "particle_steps": 1000,
                             "counters": {"wall_pushbacks": point, "displacement_caps": 0}})
     table = tabulate(records, sweep)
     np.testing.assert_array_equal(table["successes"][:, 0], [1, 2])

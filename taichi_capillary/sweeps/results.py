@@ -97,7 +97,7 @@ def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.
     shape = (len(sweep.radii_um), len(sweep.speeds_bl_per_s), sweep.members_per_point)
     names = ("success", "cumulative_reward", "equilibrium_distance_um",
              "time_to_equilibrium_s", "robots_within_20um", "wall_pushbacks",
-             "displacement_caps", "robot_steps")
+             "displacement_caps", "particle_steps")
     arrays = {name: np.full(shape, np.nan) for name in names}
     seeds = np.zeros(shape, dtype=np.int64)
     for record in records:
@@ -110,7 +110,9 @@ def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.
         counters = record.get("counters", {})
         arrays["wall_pushbacks"][i, j, k] = float(counters.get("wall_pushbacks", np.nan))
         arrays["displacement_caps"][i, j, k] = float(counters.get("displacement_caps", np.nan))
-        arrays["robot_steps"][i, j, k] = float(record["robot_steps"])
+        # records of the first quick run (before particle_steps) counted robot-steps only
+        arrays["particle_steps"][i, j, k] = float(record.get("particle_steps",
+                                                             record.get("robot_steps", np.nan)))
     successes = np.nansum(arrays["success"], axis=2).astype(int)
     members = np.sum(np.isfinite(arrays["success"]), axis=2)
     low = np.zeros(shape[:2])
@@ -119,7 +121,7 @@ def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.
         low[i, j], high[i, j] = wilson_interval(int(successes[i, j]), int(members[i, j]))
     settled = np.sum(np.isfinite(arrays["time_to_equilibrium_s"]), axis=2)
     time_eq = _nanmean(arrays["time_to_equilibrium_s"])
-    steps = np.nansum(arrays["robot_steps"], axis=2)
+    steps = np.nansum(arrays["particle_steps"], axis=2)
     pushbacks = np.nansum(arrays["wall_pushbacks"], axis=2)
     caps = np.nansum(arrays["displacement_caps"], axis=2)
     rate = np.maximum(pushbacks, caps) / np.maximum(steps, 1)

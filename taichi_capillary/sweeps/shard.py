@@ -76,7 +76,8 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
     trainer.train(progress=False, on_episode=report)
     report(sweep.episodes, stage="deploy")
     deployment = deploy_members(sweep, folder / "train", folder / "deploy", scene, device)
-    records = member_records(rows, folder / "train", deployment, sweep)
+    records = member_records(rows, folder / "train", deployment, sweep,
+                             deployment_particle_steps(sweep, scene.geometry))
     write_json(folder / "result.json", {"shard": index, "code_version": code_version(),
                                         "members": records})
     report(sweep.episodes, stage="done")
@@ -124,7 +125,7 @@ def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any, device:
 
 
 def member_records(rows: list[dict[str, Any]], run: Path, deployment: dict[str, Any],
-                   sweep: SweepConfig) -> list[dict[str, Any]]:
+                   sweep: SweepConfig, particle_steps: int) -> list[dict[str, Any]]:
     """Per-member results: plan entry, cumulative reward, deployment metrics and counters."""
     from taichi_capillary.training import read_metrics
 
@@ -143,14 +144,18 @@ def member_records(rows: list[dict[str, Any]], run: Path, deployment: dict[str, 
             "equilibrium_distance_um": float(entry["equilibrium_distance_um"]),
             "time_to_equilibrium_s": float(entry["time_to_equilibrium_s"]),
             "counters": dict(entry.get("counters", {})),
-            "robot_steps": int(round(sweep.deploy_duration_s / sweep_dt_s(sweep)))
-            * sweep.task.n_robots,
+            "particle_steps": particle_steps,
         })
     return records
 
 
-def sweep_dt_s(sweep: SweepConfig) -> float:
+def deployment_particle_steps(sweep: SweepConfig, geometry: Any) -> int:
+    """Particle-steps (robots and RBCs) of one member's deployment: the denominator of the
+    safety-counter rates."""
     from taichi_capillary.config import from_mapping
     from taichi_capillary.particles import SystemConfig
 
-    return float(from_mapping(SystemConfig, dict(sweep.task.system)).dt_s)
+    system = from_mapping(SystemConfig, dict(sweep.task.system), n_robots=sweep.task.n_robots)
+    lumen_um2 = float((np.asarray(geometry.mask) != 0).sum()) * geometry.dx_um ** 2
+    particles = sweep.task.n_robots + system.resolved_rbc_count(lumen_um2)
+    return int(round(sweep.deploy_duration_s / system.dt_s)) * particles

@@ -42,7 +42,7 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     from taichi_capillary.deployment.policies import load_checkpoints
     from taichi_capillary.runtime import torch_device
     from taichi_capillary.scene import build_scene
-    from taichi_capillary.sweeps.shard import _configure_threads, sweep_dt_s
+    from taichi_capillary.sweeps.shard import _configure_threads, deployment_particle_steps
 
     out = Path(out)
     repeats = int(deployments or sweep.members_per_point)
@@ -68,7 +68,7 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     batches = [list(range(i, min(i + per_batch, len(points))))
                for i in range(0, len(points), per_batch)]
     records: list[dict[str, Any]] = []
-    robot_steps = int(round(sweep.deploy_duration_s / sweep_dt_s(sweep))) * sweep.task.n_robots
+    particle_steps = deployment_particle_steps(sweep, scene.geometry)
     for index, batch in enumerate(tqdm(batches, desc="transfer", unit="batch",
                                        disable=not progress)):
         folder = out / "batches" / f"batch_{index:04d}"
@@ -89,7 +89,7 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
                         "equilibrium_distance_um": float(metrics["equilibrium_distance_um"]),
                         "time_to_equilibrium_s": float(metrics["time_to_equilibrium_s"]),
                         "counters": dict(metrics.get("counters", {})),
-                        "robot_steps": robot_steps})
+                        "particle_steps": particle_steps})
             with atomic_path(done) as tmp:
                 tmp.write_text(json.dumps(batch_records))
         records.extend(json.loads(done.read_text()))
