@@ -1,8 +1,21 @@
-"""Shared fixtures: Taichi is initialised once per test session on the CPU."""
+"""Shared fixtures: Taichi is initialised once per test session on the CPU. Tests marked
+``cuda`` are skipped where torch sees no CUDA GPU (they run in subprocesses that initialise
+Taichi on CUDA, so they never disturb the CPU session)."""
 
 from __future__ import annotations
 
 import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    from taichi_capillary.runtime import cuda_available
+
+    if cuda_available():
+        return
+    skip = pytest.mark.skip(reason="needs a CUDA GPU (torch.cuda.is_available() is False)")
+    for item in items:
+        if item.get_closest_marker("cuda") is not None:
+            item.add_marker(skip)
 
 
 @pytest.fixture(scope="session")
@@ -17,15 +30,13 @@ def taichi_cpu():
 def default_flow(taichi_cpu):
     """The default bed's steady flow with the default settings (depth friction on, f64, CPU).
 
-    Solved once per session (about 10 s on two cores); skipped while the built-in bed
-    (``taichi_capillary.geometry.resolve_geometry``) is not available.
+    Solved once per session (about 10 s on two cores). A missing or renamed function fails
+    every test that uses it (an import error, never a skip).
     """
-    from taichi_capillary import geometry
     from taichi_capillary.flow import solve_flow
+    from taichi_capillary.geometry import resolve_geometry
 
-    if not hasattr(geometry, "resolve_geometry"):
-        pytest.skip("taichi_capillary.geometry.resolve_geometry (the default bed) is not there yet")
-    return solve_flow(geometry.resolve_geometry(None), precision="f64")
+    return solve_flow(resolve_geometry(None), precision="f64")
 
 
 @pytest.fixture(scope="session")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -43,8 +44,37 @@ def test_no_taichi_init_at_import() -> None:
                         raise AssertionError(f"module-level ti.init in {path}")
 
 
-def test_cli_help_lists_commands() -> None:
+def _readme_commands() -> list[list[str]]:
+    """The command paths of the README's command table (``capillary geometry info ...`` ->
+    ["geometry", "info"])."""
+    commands = []
+    for line in (ROOT / "README.md").read_text().splitlines():
+        if line.startswith("| `capillary "):
+            words = line.split("`")[1].split()[1:]
+            path = []
+            for word in words:
+                if not word.isidentifier() or word.isupper():
+                    break
+                path.append(word)
+            if path not in commands:
+                commands.append(path)
+    return commands
+
+
+def test_cli_help_lists_every_readme_command_and_each_explains_itself(capsys) -> None:
     from taichi_capillary.cli import build_parser
 
-    text = build_parser().format_help()
-    assert "COMMAND" in text
+    commands = _readme_commands()
+    assert len(commands) >= 11 and ["geometry", "info"] in commands and ["deploy"] in commands
+    parser = build_parser()
+    listed = parser.format_help()
+    for path in commands:
+        # 'capillary --help' lists the command with a description ...
+        assert re.search(rf"^\s+{path[0]}\s+\S", listed, re.MULTILINE), path[0]
+        # ... and 'capillary COMMAND [SUB] --help' prints its own usage and exits cleanly
+        with pytest.raises(SystemExit) as exit_info:
+            build_parser().parse_args([*path, "--help"])
+        assert exit_info.value.code == 0, path
+        text = capsys.readouterr().out
+        assert text.startswith(f"usage: capillary {' '.join(path)}"), (path, text[:200])
+        assert len(text.splitlines()) > 3, path

@@ -1,4 +1,6 @@
-"""ParticleEngine: one step against the NumPy reference, exact limits, determinism, API errors."""
+"""ParticleEngine: steps against the NumPy reference (which takes only the state and the
+configuration, nothing the engine computed), across neighbour-list rebuilds; exact limits,
+determinism, API errors."""
 
 import subprocess
 import sys
@@ -11,7 +13,7 @@ import torch
 from taichi_capillary.config import ConfigError
 from taichi_capillary.geometry import Geometry
 from taichi_capillary.particles import ParticleEngine, SystemConfig
-from taichi_capillary.particles.reference import inputs_from_engine, reference_step
+from taichi_capillary.particles.reference import reference_inputs, reference_step
 
 
 class _Grid:
@@ -35,15 +37,49 @@ def _channel(ny=64, nx=40, left=8, right=32, dx=0.4):
     return Geometry(mask, dx), _Grid(dx, velocity=velocity)
 
 
-def _crowded_engine(taichi_cpu):
+CROWDED_SETTINGS = {"radius_um": [0.5, 1.0, 1.4], "speed_bl_per_s": [5.0, 2.5, 1.0],
+                    "flow_scale": [0.5, 0.1, 1.0], "seed": [3, 4, 2**40 + 5]}
+"""Per-env robots of the crowded channel (also given to the reference, which reads no engine
+parameters)."""
+
+
+def _crowded_engine(taichi_cpu, device="cpu", **system):
     geometry, flow = _channel()
-    engine = ParticleEngine(SystemConfig(n_robots=3, rbc_count=9), geometry, flow, None, 3)
-    engine.set_env_parameters(radius_um=torch.tensor([0.5, 1.0, 1.4]),
-                              speed_bl_per_s=torch.tensor([5.0, 2.5, 1.0]),
-                              flow_scale=torch.tensor([0.5, 0.1, 1.0]),
-                              seed=torch.tensor([3, 4, 2**40 + 5]))
+    config = SystemConfig(n_robots=3, rbc_count=9, **system)
+    engine = ParticleEngine(config, geometry, flow, None, 3, device=device)
+    engine.set_env_parameters(**{k: torch.tensor(v) for k, v in CROWDED_SETTINGS.items()})
     engine.reset()
     return engine
+
+
+def _reference(engine, geometry, flow, actions, settings=None):
+    """The reference step from the engine's state (positions, orientations, step counters)
+    and the configuration: nothing else is read from the engine."""
+    inputs = reference_inputs(
+        engine.config, geometry, flow, position_um=engine.position_um.cpu().numpy(),
+        orientation_rad=engine.orientation_rad.cpu().numpy(), step=engine.step.cpu().numpy(),
+        actions=None if actions is None else np.asarray(actions.cpu()), **(settings or {}))
+    return reference_step(inputs)
+
+
+def _step_against_reference(engine, geometry, flow, actions, settings=None):
+    """One ``advance(actions, 1)`` against the reference: positions to 2e-5 µm (the engine's
+    forces and grids are float32), orientations to 2e-6 rad, the periodic images crossed, and
+    the cap and push-back counters step by exactly the particles the reference flags."""
+    expected = _reference(engine, geometry, flow, actions, settings)
+    counters_before = {k: v.clone() for k, v in engine.counters.items()}
+    image_before = engine.image.clone()
+    engine.advance(actions, 1)
+    np.testing.assert_allclose(engine.position_um.cpu().numpy(), expected["position"],
+                               atol=2e-5)
+    np.testing.assert_allclose(engine.orientation_rad.cpu().numpy(), expected["orientation"],
+                               atol=2e-6)
+    np.testing.assert_array_equal((engine.image - image_before).cpu().numpy(),
+                                  expected["y_shift"])
+    caps = engine.counters["displacement_caps"] - counters_before["displacement_caps"]
+    pushes = engine.counters["wall_pushbacks"] - counters_before["wall_pushbacks"]
+    np.testing.assert_array_equal(caps.cpu().numpy(), expected["capped"].sum(-1))
+    np.testing.assert_array_equal(pushes.cpu().numpy(), expected["pushed"].sum(-1))
 
 
 def test_reset_places_particles_without_overlap_inside_fluid_and_robots_in_upper_half(taichi_cpu):
@@ -64,52 +100,84 @@ def test_reset_places_particles_without_overlap_inside_fluid_and_robots_in_upper
     assert not np.array_equal(after[1], before[1])  # a new reset count gives a new start
 
 
-def test_one_step_matches_numpy_reference_with_contacts_walls_flow_and_caps(taichi_cpu):
-    engine = _crowded_engine(taichi_cpu)
-    # pack particles into contact with each other and the walls (and one behind the wall
-    # surface) so that pair forces, wall forces, the displacement cap and the push-back all act
+def check_contacts_walls_flow_and_caps(device="cpu"):
+    """Three steps against the reference with particles packed into contact with each other
+    and the walls (one behind the wall surface), so that pair forces, wall forces, the
+    displacement cap and the push-back all act. Also run on CUDA (tests/test_cuda.py)."""
+    engine = _crowded_engine(None, device=device)
     pos = engine.position_um
-    pos[0, 0] = torch.tensor([3.3, 5.0])  # 0.1 µm from the left wall surface (x = 3.2)
-    pos[0, 1] = torch.tensor([6.0, 5.0])
-    pos[0, 2] = torch.tensor([7.2, 5.4])  # overlaps particle 1
-    pos[1, 3] = torch.tensor([3.1, 12.0])  # behind the wall surface
-    pos[2, 4] = torch.tensor([6.4, 20.0])
-    pos[2, 5] = torch.tensor([6.4, 22.2])  # RBC-RBC overlap
-    pos[2, 6] = torch.tensor([6.4, 25.62])  # across the periodic seam from particle 7
-    pos[2, 7] = torch.tensor([6.6, 0.1])
+    placed = {(0, 0): [3.3, 5.0],  # 0.1 µm from the left wall surface (x = 3.2)
+              (0, 1): [6.0, 5.0],
+              (0, 2): [7.2, 5.4],  # overlaps particle 1
+              (1, 3): [3.1, 12.0],  # behind the wall surface
+              (2, 4): [6.4, 20.0],
+              (2, 5): [6.4, 22.2],  # RBC-RBC overlap
+              (2, 6): [6.4, 25.62],  # across the periodic seam from particle 7
+              (2, 7): [6.6, 0.1]}
+    for (env, particle), xy in placed.items():
+        pos[env, particle] = torch.tensor(xy, dtype=pos.dtype, device=pos.device)
     engine.positions_changed()
     actions = torch.tensor([[0, 1, 2], [3, 0, 0], [2, 1, 0]], dtype=torch.int32)
+    geometry, flow = _channel()
     for _ in range(3):
-        inputs = inputs_from_engine(engine, actions.numpy())
-        expected = reference_step(inputs)
-        counters_before = {k: v.clone() for k, v in engine.counters.items()}
-        engine.advance(actions, 1)
-        np.testing.assert_allclose(engine.position_um.numpy(), expected["position"], atol=2e-5)
-        np.testing.assert_allclose(engine.orientation_rad.numpy(), expected["orientation"],
-                                   atol=2e-6)
-        caps = engine.counters["displacement_caps"] - counters_before["displacement_caps"]
-        pushes = engine.counters["wall_pushbacks"] - counters_before["wall_pushbacks"]
-        np.testing.assert_array_equal(caps.numpy(), expected["capped"].sum(-1))
-        np.testing.assert_array_equal(pushes.numpy(), expected["pushed"].sum(-1))
+        _step_against_reference(engine, geometry, flow, actions, CROWDED_SETTINGS)
     assert int(engine.counters["displacement_caps"].sum()) > 0
     assert int(engine.counters["wall_pushbacks"].sum()) > 0
 
 
-def test_one_step_matches_numpy_reference_in_open_box_with_passive_rotation(taichi_cpu):
+def check_steps_across_neighbour_list_rebuilds(skin_um, device="cpu"):
+    """400 steps of the crowded channel, each against the all-pairs reference: the Verlet
+    lists are rebuilt by the skin/2 rule many times (the small skin rebuilds every few steps,
+    so a pair that comes into range unlisted between builds would show) while particles are
+    in contact. Also run on CUDA (tests/test_cuda.py)."""
+    engine = _crowded_engine(None, device=device, neighbour_skin_um=skin_um)
+    geometry, flow = _channel()
+    generator = torch.Generator().manual_seed(5)
+    builds = engine.counters["neighbour_list_builds"].clone()
+    steps_in_contact = 0
+    for step in range(400):
+        if step % 25 == 0:
+            actions = torch.randint(0, 4, (3, 3), generator=generator, dtype=torch.int32)
+        _step_against_reference(engine, geometry, flow, actions, CROWDED_SETTINGS)
+        pos = engine.position_um.cpu().numpy()
+        radius = engine.radius_um.cpu().numpy()
+        gap = pos[:, None] - pos[:, :, None]
+        gap[..., 1] -= engine.height_um * np.round(gap[..., 1] / engine.height_um)
+        distance = np.linalg.norm(gap, axis=-1) + np.eye(pos.shape[1]) * 1e9
+        steps_in_contact += int((distance < radius[:, :, None] + radius[:, None, :]).any())
+    builds = engine.counters["neighbour_list_builds"] - builds
+    # the first build follows the reset; the rule rebuilt the lists after it in every env
+    assert int(builds.min()) >= (3 if skin_um == 2.0 else 50), builds
+    assert steps_in_contact >= 200
+
+
+def check_open_box_with_passive_rotation(device="cpu"):
+    """Three steps against the reference in the open box (periodic in x and y), two robots in
+    contact across the x seam, RBC orientations integrated. Also run on CUDA."""
     config = SystemConfig(n_robots=4, rbc_count=5, rbc_rotational_diffusion=True,
                           open_box_width_um=12.0, open_box_height_um=10.0)
-    engine = ParticleEngine(config, None, None, None, 2)
+    engine = ParticleEngine(config, None, None, None, 2, device=device)
     engine.reset()
-    engine.position_um[0, 0] = torch.tensor([0.2, 5.0])
-    engine.position_um[0, 1] = torch.tensor([11.5, 5.3])  # in contact across the x seam
+    options = {"dtype": engine.position_um.dtype, "device": engine.position_um.device}
+    engine.position_um[0, 0] = torch.tensor([0.2, 5.0], **options)
+    engine.position_um[0, 1] = torch.tensor([11.5, 5.3], **options)  # in contact across x
     engine.positions_changed()
     actions = torch.tensor([[0, 0, 1, 3], [2, 0, 0, 0]], dtype=torch.int32)
     for _ in range(3):
-        expected = reference_step(inputs_from_engine(engine, actions.numpy()))
-        engine.advance(actions, 1)
-        np.testing.assert_allclose(engine.position_um.numpy(), expected["position"], atol=2e-5)
-        np.testing.assert_allclose(engine.orientation_rad.numpy(), expected["orientation"],
-                                   atol=2e-6)
+        _step_against_reference(engine, None, None, actions)
+
+
+def test_one_step_matches_numpy_reference_with_contacts_walls_flow_and_caps(taichi_cpu):
+    check_contacts_walls_flow_and_caps()
+
+
+@pytest.mark.parametrize("skin_um", [2.0, 0.3])
+def test_steps_match_numpy_reference_across_neighbour_list_rebuilds(taichi_cpu, skin_um):
+    check_steps_across_neighbour_list_rebuilds(skin_um)
+
+
+def test_one_step_matches_numpy_reference_in_open_box_with_passive_rotation(taichi_cpu):
+    check_open_box_with_passive_rotation()
 
 
 def test_zero_temperature_swimming_drifts_by_force_over_friction_times_time(taichi_cpu):

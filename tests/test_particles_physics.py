@@ -1,7 +1,9 @@
 """Statistical physics of the engine against closed forms (SPEC section 5), and wall safety.
 
-Tolerances are 3 % as the issue asks; with the sample sizes used the standard errors are
-0.4-0.7 %, so each check is at least 4 standard errors wide yet catches any factor error.
+The first two checks use 3 % bands (standard errors 0.4-0.7 %). The diffusion-coefficient check
+estimates D_t and D_r themselves (D_r = -ln<cos dtheta> / t at D_r t = 1, where a band on
+<cos dtheta> is a band on D_r, not on a number close to 1) from independent environments, with
+a band of three standard errors of the sample (0.8-1.2 %), so a 3 % error in either fails.
 """
 
 import numpy as np
@@ -51,6 +53,48 @@ def test_free_diffusion_msd_and_orientation_correlation_match_closed_forms(taich
     assert torch.equal(engine.orientation_rad[:, rbcs], theta0[:, rbcs])
 
 
+def _estimate_with_standard_error(per_env: np.ndarray) -> tuple[float, float]:
+    """Mean over independent environments and its standard error."""
+    return float(per_env.mean()), float(per_env.std(ddof=1) / np.sqrt(len(per_env)))
+
+
+def test_diffusion_coefficients_estimated_from_trajectories_match_stokes_einstein(taichi_cpu):
+    # Idle robots of a = 0.5 µm (D_r = 1.53 /s) and passive RBCs of 1.5 µm, free (no walls, no
+    # flow, no interactions); 1,200 environments with their own seeds, 150 robots and 50 RBCs
+    # each: 180,000 robot and 60,000 RBC samples at t = 0.66 s (D_r t = 1.01). The standard
+    # errors are about 0.4 % (D_r), 0.25 % (D_t robots) and 0.4 % (D_t RBCs).
+    temperature, viscosity = 310.15, 0.89e-3
+    config = SystemConfig(n_robots=150, rbc_count=50, wca_epsilon_kt=0.0, rbc_radius_um=1.5,
+                          temperature_k=temperature, viscosity_pa_s=viscosity, dt_s=0.002)
+    n_envs = 1200
+    engine = ParticleEngine(config, None, None, None, n_envs)
+    engine.set_env_parameters(radius_um=torch.full((n_envs,), 0.5), speed_bl_per_s=0.0)
+    engine.reset()
+    start = engine.position_unwrapped_um()
+    theta0 = engine.orientation_rad.clone()
+    engine.advance(None, 330)
+    t = 330 * config.dt_s
+    squared = (_displacement(engine, start) ** 2).sum(-1).numpy()
+    cosine = torch.cos(engine.orientation_rad[:, :150] - theta0[:, :150]).numpy()
+    # D_r = -ln<cos dtheta> / t; standard error by the delta method from the env means
+    mean_cos, se_cos = _estimate_with_standard_error(cosine.mean(axis=1))
+    estimates = {"D_r robots": (-np.log(mean_cos) / t, se_cos / (mean_cos * t),
+                                brownian.rotational_diffusion_per_s(0.5, temperature, viscosity))}
+    for name, part, radius in (("D_t robots", slice(0, 150), 0.5),
+                               ("D_t RBCs", slice(150, 200), 1.5)):
+        msd, se_msd = _estimate_with_standard_error(squared[:, part].mean(axis=1))
+        estimates[name] = (msd / (4 * t), se_msd / (4 * t),
+                           brownian.translational_diffusion_um2_per_s(radius, temperature,
+                                                                       viscosity))
+    for name, (estimate, standard_error, expected) in estimates.items():
+        # the band must be narrow enough to catch a 3 % error (e.g. 300 K for 310.15 K) ...
+        assert 3 * standard_error < 0.02 * expected, (name, standard_error / expected)
+        # ... and the estimate within it
+        assert abs(estimate - expected) < 3 * standard_error, (
+            f"{name}: {estimate:.5g} vs {expected:.5g} (SE {standard_error:.2g}, "
+            f"{(estimate / expected - 1) * 100:+.2f} %)")
+
+
 def test_active_brownian_msd_matches_closed_form(taichi_cpu):
     config = SystemConfig(n_robots=200, rbc_count=0, wca_epsilon_kt=0.0)
     n_envs = 100
@@ -92,7 +136,11 @@ def test_no_particle_centre_enters_a_wall_in_a_long_run_of_small_fast_robots(def
         assert np.all(distance > 0), "a particle centre is inside a wall"
     counters = {name: int(value.sum()) for name, value in engine.counters.items()}
     particle_steps = n_envs * engine.n_particles * 10_000
-    print(f"lowest d/a = {lowest:.3f}; counters = {counters} over {particle_steps} particle-steps")
+    # The WCA wall force, not the push-back (at 0.3 a), holds the particles off: at 0.5 a the
+    # wall energy is ~4,000 kT, and the swimming robots balance their swim force near 0.95 a.
+    # Measured: 0.66 at these samples, 0.57 over every step of this run (one Brownian kick of
+    # the 0.5 µm robots is 0.09 a per standard deviation).
+    assert lowest > 0.5, f"lowest d/a = {lowest:.3f}; counters = {counters}"
     assert counters["wall_pushbacks"] <= 1e-5 * particle_steps
     assert counters["neighbour_list_overflows"] == 0
     assert np.isfinite(engine.position_um.numpy()).all()

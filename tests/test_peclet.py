@@ -78,7 +78,18 @@ def test_peclet_table_covers_every_medium_radius_and_speed() -> None:
     row = next(r for r in rows if r.medium == "water" and r.radius_um == 1.8
                and r.speed_bl_per_s == 4.0)
     assert row.speed_um_s == pytest.approx(14.4)
-    assert row.translational_peclet == pytest.approx(translational_peclet(1.8, 4.0))
+    # a = 1.8 µm in water: 6π · 0.89e-3 · 1.8e-6 = 3.01970e-8, D_t = 4.28208e-21 / 3.01970e-8
+    # m²/s = 0.141805 µm²/s; 8π · 0.89e-3 · 5.832e-18 = 1.30451e-19, D_r = 0.032825 1/s.
+    # Pe_t = 14.4 · 3.6 / 0.141805 = 365.57; Pe_r = 14.4 / (3.6 · 0.032825) = 121.86.
+    assert row.translational_diffusion_um2_s == pytest.approx(0.141805, rel=1e-4)
+    assert row.rotational_diffusion_per_s == pytest.approx(0.032825, rel=1e-4)
+    assert row.translational_peclet == pytest.approx(365.57, rel=1e-4)
+    assert row.rotational_peclet == pytest.approx(121.86, rel=1e-4)
+    # plasma rows: the same robot in 1.2 mPa·s, Pe larger by 1.2 / 0.89 = 1.34831
+    plasma = next(r for r in rows if r.medium == "plasma" and r.radius_um == 1.8
+                  and r.speed_bl_per_s == 4.0)
+    assert plasma.translational_peclet == pytest.approx(365.57 * 1.34831, rel=1e-4)
+    assert plasma.rotational_peclet == pytest.approx(121.86 * 1.34831, rel=1e-4)
 
 
 def test_bad_inputs_are_rejected() -> None:

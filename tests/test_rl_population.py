@@ -75,6 +75,8 @@ def train_on_fixed_data(seeds, config, updates, dtype):
 )
 def test_population_of_two_equals_two_separate_runs(schedule, dtype, tolerance):
     config = SCHEDULES[schedule]
+    # the metrics are held as tightly as the parameters in f64; in f32 as before
+    metric_rtol, metric_atol = (tolerance, tolerance) if dtype == torch.float64 else (1e-4, 1e-5)
     pair_state, pair_history = train_on_fixed_data([3, 7], config, updates=3, dtype=dtype)
     for member, seed in enumerate([3, 7]):
         alone_state, alone_history = train_on_fixed_data([seed], config, updates=3, dtype=dtype)
@@ -84,7 +86,8 @@ def test_population_of_two_equals_two_separate_runs(schedule, dtype, tolerance):
         for pair_metrics, alone_metrics in zip(pair_history, alone_history, strict=True):
             for name, value in alone_metrics.items():
                 torch.testing.assert_close(pair_metrics[name][member], value[0],
-                                           rtol=1e-4, atol=1e-5, equal_nan=True)
+                                           rtol=metric_rtol, atol=metric_atol,
+                                           equal_nan=True)
     moved = pair_state["actor.weights.0"] - PopulationActorCritic(
         2, OBSERVATION_DIM, ACTIONS, hidden=(16, 16), seeds=[3, 7], dtype=dtype
     ).state_dict()["actor.weights.0"]

@@ -1,45 +1,78 @@
-"""NumPy reference of one engine step (float64), written independently of the kernels.
+"""NumPy reference of one engine step (float64), written independently of the engine.
 
-Same physics and the same random numbers (the Philox twin and the same counters), vectorised
-over environments and particles with all pairs instead of neighbour lists. Used by the tests to
-check one step of ``advance_kernel`` on small systems.
+Only the state (positions, orientations, step counters) and the random numbers (the Philox
+twin with the engine's counters, tested against the published Random123 vectors) are shared
+with the engine. Everything else is computed here from the configuration, not read from the
+engine:
+
+* the per-particle constants D_t dt, sqrt(2 D_t dt), sqrt(2 D_r dt) from Stokes–Einstein
+  (k_B T / 6 pi mu a, k_B T / 8 pi mu a^3) and the time step;
+* the swim step v dt with v = n 2a, the turn step omega dt and the flow step flow_scale v dt;
+* the wall distance and normal as the exact Euclidean distance to the wall pixels (closed
+  squares of side dx; the domain's x edges are walls; periodic in y), by brute force over the
+  wall pixels (meant for the small systems of the tests);
+* the flow by bilinear interpolation of the cell-centred velocity grid (``scipy.ndimage``);
+* the WCA pair and wall forces from the potential's closed form.
+
+Pairs are summed over all particles (minimum image) instead of neighbour lists.
+
+Where the engine's wall grid is exact, the two agree to float32 rounding: walls along grid
+lines (the straight channels of the tests), where the engine's distance transform and the
+bilinear interpolation of a linear function are exact and the smoothed normal is the exact one
+within reach of the wall force. Elsewhere (curved walls, corners) the engine's grid differs by
+its discretisation error and the reference is not a step-by-step check.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
-from taichi_capillary.particles.forces import pair_force_numpy, wca_force_magnitude_numpy
 from taichi_capillary.particles.rng import (
     normal_pair_numpy,
     philox4x32_numpy,
     split_u64_numpy,
 )
-from taichi_capillary.particles.walls import sample_grid_numpy, sample_normal_numpy
+
+BOLTZMANN_J_PER_K = 1.380649e-23
+"""Boltzmann constant (exact SI value), kept here so that the reference owns its constants."""
+
+
+@dataclass
+class Walls:
+    """A walled domain: the fluid mask ``[j, i]`` (nonzero = fluid) and its pixel size."""
+
+    mask: np.ndarray
+    dx: float
 
 
 @dataclass
 class StepInputs:
-    """Everything one step needs, as NumPy arrays (copied from an engine)."""
+    """Everything one step needs, as NumPy arrays (see :func:`reference_inputs`)."""
 
     position: np.ndarray  # [E, N, 2]
     orientation: np.ndarray  # [E, N]
-    params: np.ndarray  # [E, N, 4]: radius, D_t dt, sqrt(2 D_t dt), sqrt(2 D_r dt)
-    env_params: np.ndarray  # [E, 4]: swim step, turn step, flow step, unused
     actions: np.ndarray  # [E, n_robots]
     seed: np.ndarray  # [E]
     step: np.ndarray  # [E]
-    grid: np.ndarray  # [ny, nx, 4]
-    normal: np.ndarray  # [ny, nx, 2]
+    radius: np.ndarray  # [E, N] µm
+    mobility_dt: np.ndarray  # [E, N] D_t dt: displacement (µm) per kT/µm of force
+    noise_t: np.ndarray  # [E, N] sqrt(2 D_t dt) µm
+    noise_r: np.ndarray  # [E, N] sqrt(2 D_r dt) rad
+    swim_step: np.ndarray  # [E] v dt µm
+    turn_step: np.ndarray  # [E] omega dt rad
+    flow_step: np.ndarray  # [E] flow_scale v dt µm
+    walls: Walls | None
+    velocity: np.ndarray | None  # [ny, nx, 2] cell-centred flow grid, mean fluid speed 1
+    velocity_dx: float
     n_robots: int
     width: float
     height: float
-    dx: float
     periodic_x: bool
-    has_walls: bool
-    has_grid: bool
     epsilon: float
     extrapolation: float
     cap_fraction: float
@@ -47,25 +80,78 @@ class StepInputs:
     rotate_passive: bool
 
 
-def inputs_from_engine(engine, actions) -> StepInputs:
-    """Snapshot an engine's state and settings for :func:`reference_step`."""
-    cfg = engine.config
-    robots = max(engine.n_robots, 1)
-    acts = np.full((engine.n_envs, robots), 3) if actions is None else np.asarray(actions)
+def _per_env(value: Any, n_envs: int, default: float) -> np.ndarray:
+    if value is None:
+        return np.full(n_envs, float(default))
+    return np.broadcast_to(np.asarray(value, dtype=np.float64), (n_envs,)).copy()
+
+
+def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
+                     position_um: Any, orientation_rad: Any, step: Any, actions: Any | None,
+                     radius_um: Any = None, speed_bl_per_s: Any = None,
+                     flow_scale: Any = None, seed: Any = None) -> StepInputs:
+    """The inputs of one step, from the configuration and a state.
+
+    Args:
+        config: the ``SystemConfig`` (time step, temperature, viscosity, RBC radius, WCA and
+            robustness settings, open-box size).
+        geometry: an object with ``mask [j, i]`` and ``dx_um``, or None (open box, periodic in
+            x and y, as large as the flow grid, or ``config.open_box_*`` without a flow).
+        flow: an object with ``velocity [j, i, 2]`` and ``dx_um``, or None.
+        position_um, orientation_rad, step: the state [E, N, 2], [E, N], [E].
+        actions: int [E, n_robots] (None: all idle).
+        radius_um, speed_bl_per_s, flow_scale, seed: per-env robot settings [E] (or scalars);
+            None takes ``config.robot``'s values and the seeds 0 .. E-1.
+    """
+    position = np.asarray(position_um, dtype=np.float64)
+    n_envs, n = position.shape[:2]
+    robots = int(config.n_robots)
+    radius_env = _per_env(radius_um, n_envs, config.robot.radius_um)
+    speed_env = _per_env(speed_bl_per_s, n_envs, config.robot.speed_bl_per_s)
+    scale_env = _per_env(flow_scale, n_envs, config.robot.flow_scale)
+    seeds = (np.arange(n_envs, dtype=np.int64) if seed is None
+             else np.broadcast_to(np.asarray(seed, dtype=np.int64), (n_envs,)).copy())
+    radius = np.full((n_envs, n), float(config.rbc_radius_um))
+    radius[:, :robots] = radius_env[:, None]
+    # Stokes–Einstein in SI units, then µm: D_t = kT / (6 pi mu a), D_r = kT / (8 pi mu a^3)
+    kt = BOLTZMANN_J_PER_K * float(config.temperature_k)
+    radius_m = radius * 1e-6
+    d_t = kt / (6.0 * math.pi * config.viscosity_pa_s * radius_m) * 1e12  # µm^2/s
+    d_r = kt / (8.0 * math.pi * config.viscosity_pa_s * radius_m ** 3)  # 1/s
+    dt = float(config.dt_s)
+    speed = speed_env * 2.0 * radius_env  # µm/s: n body lengths (2a) per second
+    velocity, velocity_dx = None, 1.0
+    if flow is not None:
+        velocity = np.asarray(flow.velocity, dtype=np.float64)
+        velocity_dx = float(flow.dx_um)
+    if geometry is not None:
+        mask = np.asarray(geometry.mask) != 0
+        walls = Walls(mask, float(geometry.dx_um))
+        width, height = mask.shape[1] * walls.dx, mask.shape[0] * walls.dx
+        periodic_x = False
+    else:
+        walls = None
+        periodic_x = True
+        if velocity is not None:
+            width, height = velocity.shape[1] * velocity_dx, velocity.shape[0] * velocity_dx
+        else:
+            width, height = float(config.open_box_width_um), float(config.open_box_height_um)
+    acts = (np.full((n_envs, max(robots, 1)), 3) if actions is None
+            else np.asarray(actions).reshape(n_envs, -1))
     return StepInputs(
-        position=engine.position_um.cpu().numpy().astype(np.float64),
-        orientation=engine.orientation_rad.cpu().numpy().astype(np.float64),
-        params=engine._params.cpu().numpy().astype(np.float64),
-        env_params=engine._env_params.cpu().numpy().astype(np.float64),
-        actions=acts, seed=engine._seed.cpu().numpy(), step=engine.step.cpu().numpy(),
-        grid=engine._grid.cpu().numpy(), normal=engine._normal.cpu().numpy(),
-        n_robots=engine.n_robots, width=engine.width_um, height=engine.height_um,
-        dx=engine.dx_um, periodic_x=bool(engine.periodic_x), has_walls=bool(engine.has_walls),
-        has_grid=bool(engine.has_grid), epsilon=cfg.wca_epsilon_kt,
-        extrapolation=cfg.force_extrapolation_fraction,
-        cap_fraction=cfg.displacement_cap_fraction,
-        pushback_fraction=cfg.wall_pushback_fraction,
-        rotate_passive=cfg.rbc_rotational_diffusion)
+        position=position.copy(),
+        orientation=np.asarray(orientation_rad, dtype=np.float64).copy(),
+        actions=acts, seed=seeds, step=np.asarray(step, dtype=np.int64).copy(),
+        radius=radius, mobility_dt=d_t * dt, noise_t=np.sqrt(2.0 * d_t * dt),
+        noise_r=np.sqrt(2.0 * d_r * dt), swim_step=speed * dt,
+        turn_step=np.full(n_envs, float(config.rotation_rate_rad_s) * dt),
+        flow_step=scale_env * speed * dt, walls=walls, velocity=velocity,
+        velocity_dx=velocity_dx, n_robots=robots, width=width, height=height,
+        periodic_x=periodic_x, epsilon=float(config.wca_epsilon_kt),
+        extrapolation=float(config.force_extrapolation_fraction),
+        cap_fraction=float(config.displacement_cap_fraction),
+        pushback_fraction=float(config.wall_pushback_fraction),
+        rotate_passive=bool(config.rbc_rotational_diffusion))
 
 
 def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robots: int,
@@ -113,58 +199,142 @@ def _minimum_image(delta: np.ndarray, period: float, periodic: bool) -> np.ndarr
     return delta - period * np.round(delta / period)
 
 
+def wca_force(r: np.ndarray, cutoff: np.ndarray, epsilon: float, hold: float) -> np.ndarray:
+    """Magnitude of the WCA force -dV/dr (kT/µm) for V = 4 eps [(s/r)^12 - (s/r)^6] + eps,
+    s = cutoff 2^(-1/6), held at its value at ``hold`` s below that; zero from the cutoff on."""
+    sigma = np.asarray(cutoff, dtype=np.float64) / 2.0 ** (1.0 / 6.0)
+    r_eff = np.maximum(r, hold * sigma)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        ratio6 = (sigma / r_eff) ** 6
+        force = 24.0 * epsilon * (2.0 * ratio6 ** 2 - ratio6) / r_eff
+    return np.where(r < cutoff, force, 0.0)
+
+
+def _nearest_on_squares(px: np.ndarray, py: np.ndarray, cells: np.ndarray, dx: float,
+                        height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance from points (px, py) [P] to the union of the closed squares of ``cells``
+    ([K, 2] pixel indices (i, j), periodic images in y), and the nearest point on them."""
+    x0 = cells[None, :, 0] * dx
+    best = np.full(px.shape, np.inf)
+    qx, qy = np.zeros_like(px), np.zeros_like(py)
+    for shift in (-height, 0.0, height):
+        y0 = cells[None, :, 1] * dx + shift
+        cx = np.clip(px[:, None], x0, x0 + dx)
+        cy = np.clip(py[:, None], y0, y0 + dx)
+        dist = np.hypot(px[:, None] - cx, py[:, None] - cy)
+        k = np.argmin(dist, axis=1)
+        rows = np.arange(len(px))
+        closer = dist[rows, k] < best
+        best = np.where(closer, dist[rows, k], best)
+        qx = np.where(closer, cx[rows, k], qx)
+        qy = np.where(closer, cy[rows, k], qy)
+    return best, qx, qy
+
+
+def wall_distance(walls: Walls, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance (µm, positive in the fluid) to the wall surface and the unit normal
+    pointing into the fluid [..., 2], exactly: the wall is the union of the wall pixels and
+    the half-planes beyond the domain's x edges; the domain is periodic in y."""
+    ny, nx = walls.mask.shape
+    dx = walls.dx
+    width, height = nx * dx, ny * dx
+    shape = np.shape(x)
+    px = np.asarray(x, dtype=np.float64).ravel()
+    py = np.asarray(y, dtype=np.float64).ravel()
+    py = py - height * np.floor(py / height)
+    wall_cells = np.argwhere(~walls.mask)[:, ::-1]  # (i, j)
+    fluid_cells = np.argwhere(walls.mask)[:, ::-1]
+    d_wall, qx, qy = _nearest_on_squares(px, py, wall_cells, dx, height)
+    # the x edges of the domain are walls
+    for edge_distance, edge_x in ((px, 0.0), (width - px, width)):
+        closer = np.maximum(edge_distance, 0.0) < d_wall
+        d_wall = np.where(closer, np.maximum(edge_distance, 0.0), d_wall)
+        qx = np.where(closer, edge_x, qx)
+        qy = np.where(closer, py, qy)
+    inside = (d_wall == 0.0)
+    normal = np.zeros((px.size, 2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        outside_normal = np.stack([px - qx, py - qy], -1) / d_wall[:, None]
+    normal[~inside] = outside_normal[~inside]
+    signed = d_wall.copy()
+    if inside.any():
+        d_fluid, fx, fy = _nearest_on_squares(px[inside], py[inside], fluid_cells, dx, height)
+        signed[inside] = -d_fluid
+        normal[inside] = np.stack([fx - px[inside], fy - py[inside]], -1) / d_fluid[:, None]
+    return signed.reshape(shape), normal.reshape(*shape, 2)
+
+
+def flow_velocity(velocity: np.ndarray, dx: float, x: np.ndarray, y: np.ndarray,
+                  periodic_x: bool) -> np.ndarray:
+    """The cell-centred grid ``velocity [ny, nx, 2]`` interpolated bilinearly at (x, y):
+    periodic in y, and in x either periodic or held at the outer cell centres."""
+    ny, nx = velocity.shape[:2]
+    yy = np.asarray(y, dtype=np.float64)
+    xx = np.asarray(x, dtype=np.float64)
+    yy = yy - ny * dx * np.floor(yy / (ny * dx))
+    pad_x = 1 if periodic_x else 0
+    if periodic_x:
+        xx = xx - nx * dx * np.floor(xx / (nx * dx))
+    padded = np.pad(velocity, ((1, 1), (pad_x, pad_x), (0, 0)), mode="wrap")
+    rows = yy / dx - 0.5 + 1.0
+    cols = xx / dx - 0.5 + pad_x
+    out = [ndimage.map_coordinates(padded[..., c], [rows.ravel(), cols.ravel()], order=1,
+                                   mode="nearest").reshape(xx.shape) for c in range(2)]
+    return np.stack(out, axis=-1)
+
+
 def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
     """One Euler–Maruyama step; returns position, orientation, y_shift, capped, pushed."""
     s = inputs
     pos = s.position.copy()
     n_envs, n = pos.shape[:2]
-    radius = s.params[..., 0]
-    # pair forces: all pairs, minimum image
+    radius = s.radius
+    # pair forces: all pairs, minimum image; force on i from j along -(r_j - r_i)
     dx = _minimum_image(pos[:, None, :, 0] - pos[:, :, None, 0], s.width, s.periodic_x)
     dy = _minimum_image(pos[:, None, :, 1] - pos[:, :, None, 1], s.height, True)
+    r = np.hypot(dx, dy)
     cutoff = radius[:, :, None] + radius[:, None, :]
-    fx, fy = pair_force_numpy(dx, dy, cutoff, s.epsilon, s.extrapolation)
-    eye = np.eye(n, dtype=bool)[None]
-    force = np.stack([np.where(eye, 0.0, fx).sum(-1), np.where(eye, 0.0, fy).sum(-1)], -1)
+    magnitude = wca_force(r, cutoff, s.epsilon, s.extrapolation)
+    off_diagonal = ~np.eye(n, dtype=bool)[None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(off_diagonal & (r > 0), magnitude / r, 0.0)
+    force = np.stack([(-scale * dx).sum(-1), (-scale * dy).sum(-1)], -1)
     # wall force and flow at the current positions
     flow = np.zeros_like(pos)
-    if s.has_grid:
-        sampled = sample_grid_numpy(s.grid, pos[..., 0], pos[..., 1], s.dx, s.periodic_x)
-        normal = sample_normal_numpy(s.normal, pos[..., 0], pos[..., 1], s.dx, s.periodic_x)
-        flow = sampled[..., 1:3]
-        if s.has_walls:
-            push = wca_force_magnitude_numpy(sampled[..., 0], radius, s.epsilon,
-                                             s.extrapolation)
-            force += push[..., None] * normal
-    step = s.params[..., 1:2] * force
+    if s.velocity is not None:
+        flow = flow_velocity(s.velocity, s.velocity_dx, pos[..., 0], pos[..., 1], s.periodic_x)
+    if s.walls is not None:
+        distance, normal = wall_distance(s.walls, pos[..., 0], pos[..., 1])
+        push = wca_force(distance, radius, s.epsilon, s.extrapolation)
+        force += push[..., None] * normal
+    step = s.mobility_dt[..., None] * force
     theta = s.orientation.copy()
     turn = np.zeros_like(theta)
     robots = s.n_robots
     if robots:
         act = s.actions[:, :robots]
-        swim = s.env_params[:, 0:1] * (act == 0)
+        swim = s.swim_step[:, None] * (act == 0)
         step[:, :robots, 0] += swim * np.cos(theta[:, :robots])
         step[:, :robots, 1] += swim * np.sin(theta[:, :robots])
-        turn[:, :robots] = s.env_params[:, 1:2] * ((act == 1).astype(float) - (act == 2))
+        turn[:, :robots] = s.turn_step[:, None] * ((act == 1).astype(float) - (act == 2))
     size = np.linalg.norm(step, axis=-1)
     cap = s.cap_fraction * radius
     capped = size > cap
     step *= np.where(capped, cap / np.maximum(size, 1e-300), 1.0)[..., None]
     noise = reference_noise(s.seed, s.step, n, robots, s.rotate_passive)
-    pos = pos + step + s.env_params[:, 2, None, None] * flow + s.params[..., 2:3] * noise[..., :2]
+    pos = pos + step + s.flow_step[:, None, None] * flow + s.noise_t[..., None] * noise[..., :2]
     rotate = np.zeros(n, dtype=bool)
     rotate[:robots] = True
     if s.rotate_passive:
         rotate[:] = True
-    theta = np.where(rotate[None], theta + turn + s.params[..., 3] * noise[..., 2], theta)
+    theta = np.where(rotate[None], theta + turn + s.noise_r * noise[..., 2], theta)
     y_shift = np.floor(pos[..., 1] / s.height).astype(int)
     pos[..., 1] -= y_shift * s.height
     if s.periodic_x:
         pos[..., 0] -= np.floor(pos[..., 0] / s.width) * s.width
     pushed = np.zeros((n_envs, n), dtype=bool)
-    if s.has_walls:
-        distance = sample_grid_numpy(s.grid[..., 0], pos[..., 0], pos[..., 1], s.dx, False)
-        normal = sample_normal_numpy(s.normal, pos[..., 0], pos[..., 1], s.dx, False)
+    if s.walls is not None:
+        distance, normal = wall_distance(s.walls, pos[..., 0], pos[..., 1])
         pushed = distance < s.pushback_fraction * radius
         out = np.where(pushed, s.pushback_fraction * radius - distance, 0.0)
         pos += out[..., None] * normal
