@@ -97,20 +97,20 @@ class ProgressMonitor:
         self._thread: threading.Thread | None = None
 
     def _episodes_done(self) -> tuple[int, int]:
-        """(member-episodes done, complete shards)."""
-        done, complete = 0, 0
+        """(member-episodes done, shards deploying)."""
+        done, deploying = 0, 0
         for index, shard in enumerate(self.sweep.shards()):
             if shard_complete(self.out, index):
                 done += len(shard) * self.sweep.episodes
-                complete += 1
                 continue
             path = shard_folder(self.out, index) / "progress.json"
             try:
                 progress = json.loads(path.read_text())
                 done += int(progress["episodes"]) * len(shard)
+                deploying += progress["stage"] == "deploy"
             except (OSError, ValueError, KeyError):
                 pass
-        return done, complete
+        return done, deploying
 
     def _points_done(self) -> int:
         complete = {i for i in range(len(self.sweep.shards())) if shard_complete(self.out, i)}
@@ -137,12 +137,12 @@ class ProgressMonitor:
         bar.close()
 
     def _update(self, bar: Any, start: float, start_done: int) -> None:
-        done, _ = self._episodes_done()
+        done, deploying = self._episodes_done()
         bar.update(done - bar.n)
         hours = (time.perf_counter() - start) / 3600
         rate = (done - start_done) / self.sweep.episodes / hours if hours > 0 else 0.0
         bar.set_postfix(points=f"{self._points_done()}/{len(self.sweep.points)}",
-                        trainings_per_h=f"{rate:.1f}")
+                        trainings_per_h=f"{rate:.1f}", shards_deploying=deploying)
 
     def __enter__(self) -> ProgressMonitor:
         if self.enabled:
