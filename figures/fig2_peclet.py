@@ -31,7 +31,7 @@ def main() -> None:
     table = read(args.folder)
     radius = np.broadcast_to(table["radius_um"][:, None], table["success_probability"].shape)
     success = table["success_probability"]
-    error = np.stack([success - table["ci_low"], table["ci_high"] - success])
+    error = np.clip(np.stack([success - table["ci_low"], table["ci_high"] - success]), 0, None)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), layout="constrained", sharey=True)
     for ax, kind, label in ((axes[0], "t", "Pe_t = v·2a / D_t"),
                             (axes[1], "r", "Pe_r = v / (2a·D_r)")):

@@ -34,24 +34,33 @@ def grid_axes(ax, radii: np.ndarray, speeds: np.ndarray) -> None:
 
 
 def to_index(values: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """Positions of ``values`` on a categorical axis (log-linear between grid values)."""
-    return np.interp(np.log(values), np.log(grid), np.arange(len(grid)), left=np.nan,
-                     right=np.nan)
+    """Positions of ``values`` on a categorical axis: linear in log(value) between grid values,
+    extended by the end segments half a cell beyond the first and last values (NaN further)."""
+    logs, positions = np.log(np.asarray(grid, dtype=float)), np.arange(len(grid), dtype=float)
+    x = np.log(np.asarray(values, dtype=float))
+    if len(grid) == 1:
+        return np.where(np.isclose(x, logs[0]), 0.0, np.nan)
+    inside = np.interp(x, logs, positions)
+    low = (x - logs[0]) / (logs[1] - logs[0])
+    high = len(grid) - 1 + (x - logs[-1]) / (logs[-1] - logs[-2])
+    index = np.where(x < logs[0], low, np.where(x > logs[-1], high, inside))
+    return np.where((index >= -0.5) & (index <= len(grid) - 0.5), index, np.nan)
 
 
 def peclet_lines(ax, radii: np.ndarray, speeds: np.ndarray) -> None:
     """The Pe_t = 1 and Pe_r = 1 lines (water, plasma) on categorical grid axes."""
     from taichi_capillary.peclet import peclet_boundary_curves
 
-    fine = np.geomspace(radii.min(), radii.max(), 200)
+    # radii half a cell beyond the grid on both sides (log-linear extension)
+    logs = np.log(radii)
+    step_low = logs[1] - logs[0] if len(radii) > 1 else 0.1
+    step_high = logs[-1] - logs[-2] if len(radii) > 1 else 0.1
+    fine = np.exp(np.linspace(logs[0] - 0.5 * step_low, logs[-1] + 0.5 * step_high, 400))
     for (kind, medium), boundary in peclet_boundary_curves(fine).items():
         colour, style = PECLET_STYLES[(kind, medium)]
-        y = np.interp(np.log(boundary), np.log(speeds), np.arange(len(speeds)),
-                      left=-0.5, right=len(speeds) - 0.5)
-        inside = (boundary >= speeds.min() * 0.5) & (boundary <= speeds.max())
         label = f"Pe_{kind[0]} = 1 ({medium})"
-        ax.plot(np.where(inside, to_index(fine, radii), np.nan), np.where(inside, y, np.nan),
-                color=colour, linestyle=style, linewidth=1.2, label=label)
+        ax.plot(to_index(fine, radii), to_index(boundary, speeds), color=colour,
+                linestyle=style, linewidth=1.4, label=label)
 
 
 def save(fig, path) -> None:

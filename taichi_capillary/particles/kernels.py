@@ -9,16 +9,17 @@ thread count. With thousands of environments the same layout fills a GPU. On the
 environment spans 512 loop iterations (``runtime.env_loop_spread``), one task of Taichi's thread
 pool, or all environments would run on one thread.
 
-Per step and environment, four short loops: (1) Philox noise into a thread-local buffer;
-(2) WCA pair forces gathered from a Verlet list (all j != i within cutoff + skin, ascending j,
-so the summation order is the same whatever the skin or the list's age; with Taichi's default
-fast math the compiler may still contract the sum differently for lists of different lengths,
-so runs with another skin or capacity agree to ~1e-7 µm, and bit for bit with
-``fast_math=False``: tests/test_particles_neighbours.py); (3) the update: pair + cached wall force, swim force / turning from the action,
-displacement cap, flow advection, noise, periodic wrap with an image counter for the unwrapped
-y; (4) one fused lookup (signed distance, normal, flow) at the new positions, with the wall
-push-back when needed, cached for the next step. Short loops over thread-local buffers let the
-CPU overlap independent particles; one long loop body was latency-bound (1.8x slower).
+Per step and environment, four short loops: (1) Philox noise into a thread-local buffer; (2) WCA
+pair forces gathered from a Verlet list (all j != i within cutoff + skin, ascending j, so the
+summation order is the same whatever the skin or the list's age; with Taichi's default fast math
+the compiler may still contract the sum differently for lists of different lengths, so runs with
+another skin or capacity agree to ~1e-7 µm, and bit for bit with ``fast_math=False``:
+tests/test_particles_neighbours.py); (3) the update: pair + cached wall force, swim force /
+turning from the action, displacement cap, flow advection, noise, periodic wrap with an image
+counter for the unwrapped y; (4) one fused lookup (signed distance, normal, flow) at the new
+positions, with the wall push-back when needed, cached for the next step. Short loops over
+thread-local buffers let the CPU overlap independent particles; one long loop body was latency-
+bound (1.8x slower).
 
 All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
 Positions and orientations are float64 (a float32 coordinate near 100 µm rounds every 0.6 nm

@@ -43,11 +43,15 @@ def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054
     """Wilson score interval of a binomial proportion (default: 95 %)."""
     if trials <= 0:
         return float("nan"), float("nan")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must be in [0, trials={trials}], got {successes}")
     p = successes / trials
     denominator = 1 + z * z / trials
     centre = (p + z * z / (2 * trials)) / denominator
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / denominator
-    return max(0.0, centre - half), min(1.0, centre + half)
+    low = 0.0 if successes == 0 else max(0.0, centre - half)  # exact bounds at p = 0 and 1
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return low, high
 
 
 def load_sweep(out: str | os.PathLike[str]) -> SweepConfig:
