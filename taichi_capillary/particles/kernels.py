@@ -18,8 +18,8 @@ tests/test_particles_neighbours.py); (3) the update: pair + cached wall force, s
 turning from the action, displacement cap, flow advection, noise, periodic wrap with an image
 counter for the unwrapped y; (4) one fused lookup (signed distance, normal, flow) at the new
 positions, with the wall push-back when needed, cached for the next step. Short loops over
-thread-local buffers let the CPU overlap independent particles; one long loop body was latency-
-bound (1.8x slower).
+thread-local buffers let the CPU overlap independent particles; one long loop body was
+latency-bound (1.8x slower).
 
 All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
 Positions and orientations are float64 (a float32 coordinate near 100 µm rounds every 0.6 nm
