@@ -58,10 +58,13 @@ def main() -> None:
     radii = list(transfer["radius_um"])
     speeds = list(transfer["speed_bl_per_s"])
     if trained_at["radius_um"] in radii and trained_at["speed_bl_per_s"] in speeds:
-        axes[0, 0].plot(radii.index(trained_at["radius_um"]),
-                        speeds.index(trained_at["speed_bl_per_s"]), marker="*",
-                        color="red", markersize=12, linestyle="none", label="trained here")
-    axes[0, 0].legend(loc="upper left", framealpha=0.6)
+        axes[0, 0].plot(radii.index(trained_at["radius_um"]) - 0.3,
+                        speeds.index(trained_at["speed_bl_per_s"]) + 0.3, marker="*",
+                        color="red", markersize=12, linestyle="none",
+                        label="the policy was trained here")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 5),
+               facecolor="0.85")
     if args.trained:
         success_panel(axes[0, 1], fig, read(args.trained), "policies trained at each point")
     style.save(fig, args.out)
