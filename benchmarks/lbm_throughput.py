@@ -2,33 +2,41 @@
 
 Both solve the same problem in one run: the same mask (walls outside x, periodic in y), TRT with
 Lambda = 3/16, Guo forcing g = 5e-6 along -y, nu = 0.2, pure 2-D (lbmpy has no depth friction),
-the same precision and thread count. Printed for each: fluid-cell updates per second over
-``--steps`` steps after warm-up, the time (and steps) to the steady state
-(||u(t) - u(t-100)|| / ||u(t)|| < --tol, checked every 100 steps), and the ratio. Also printed:
-the machine's copy bandwidth (NumPy copy of a 256 MB array, read + write bytes) and the fraction
-of the memory-bound limit each solver reaches.
+the same precision and thread count. The two solvers take turns: each of ``--rounds`` rounds
+times ``--steps`` steps of ours, then of lbmpy, so both see the same phases of a shared host.
+Printed: each solver's fluid-cell updates per second (median and range over the rounds), the
+ratio ours/lbmpy per round (median, quartiles and range), the same with depth friction for ours
+(the study's default flow; lbmpy cannot run it, so its pure 2-D rate of the same round is the
+reference), the time (and steps) to the steady state of each
+(||u(t) - u(t-100)|| / ||u(t)|| < --tol, checked every 100 steps), the machine's copy bandwidth
+(NumPy copy of a 256 MB array, read + write bytes) and the fraction of the memory-bound limit
+each solver reaches.
+
+lbmpy's OpenMP threads wait passively (``OMP_WAIT_POLICY=PASSIVE`` unless the environment sets
+it; ``--omp-wait-policy``): with the default spinning policy, on a host shared with other jobs,
+lbmpy's two threads lose whole time slices at every barrier (measured 5-12 M/s at load 4, against
+27 M/s passive, which is its memory-bound rate). Taichi does not use OpenMP.
 
 lbmpy (optional ``bench`` extra) generates C code for a dense grid: it updates every cell, wall
 or fluid, so its fluid-cell rate is its cell rate times the fluid fraction. Its code generation
 time is excluded. Its velocity getter reads the stored post-collision populations, which carry
 the full force, so the comparison subtracts g once (checked by the field agreement printed).
 
-Usage: python benchmarks/lbm_throughput.py [--precision f64] [--threads 2] [--steps 1000]
+Usage: python benchmarks/lbm_throughput.py [--precision f64] [--threads 2] [--steps 400]
+       [--rounds 15] [--no-steady] [--omp-wait-policy PASSIVE]
 
-Measured 2026-12-14 on the 2-vCPU development VM (Xeon @ 2.6 GHz, shared with other jobs:
-load average 2.5-4.2, so single timings are noisy), default bed 504 x 464, 38280 fluid cells:
+Measured 2026-12-16 on the 2-vCPU development VM (shared with other jobs), default bed
+504 x 464, 38280 fluid cells, f64, 15 rounds of 400 steps:
 
-    f64: ours 31.1 M fluid-cell updates/s, lbmpy 7.9 M/s: 3.95x; steady state (4900 vs 5000
-         steps) 5.5 s vs 39.2 s: 7.2x; copy bandwidth 21.4 GB/s, memory-bound fraction
-         25.5 % (ours) and 32.3 % (lbmpy); steady fields agree to 2.5e-5.
-    f32: ours 29.8 M/s, lbmpy 10.5 M/s: 2.84x; steady state 4.2 s vs 15.8 s: 3.8x; copy
-         bandwidth 26.2 GB/s, memory-bound fraction 11.8 % and 17.6 %.
-    f64, after the kernel's per-cell terms were shared (load 2.8): ours 31.6 M/s, lbmpy
-         5.1 M/s: 6.2x; steady state 6.2 s vs 41.8 s: 6.8x; 25.1 GB/s; 22.2 % and 17.8 %.
+    2 threads, load 1.7: ours 83.9 M/s (range 57.8-91.5), lbmpy 38.6 M/s (31.4-43.3); ratio per
+        round 2.08 (quartiles 1.71-2.28, range 1.50-2.91); with depth friction 2.20; steady
+        state 3.3 s vs 7.7 s (4900 vs 5000 steps), fields agree to 1.7e-5.
+    2 threads, load 3.6: ours 59.8, lbmpy 27.4 M/s; ratio 2.18 (quartiles 2.17-2.20).
+    1 thread, load 3.5: ours 56.7, lbmpy 26.0 M/s; ratio 2.16 (quartiles 2.13-2.21).
 
-lbmpy's rate varied between runs (5.1-10.5 M/s) with the other jobs on the machine; ours was
-steadier (29.8-31.6 M/s). Our kernel is compute-bound (a gather-only pass runs at ~90 M/s on
-one thread), which is why its memory-bound fraction is low.
+Against the kernel before issue 18 (two steps per launch, per-direction TRT, ndarrays), measured
+with the same alternation: 1.42x (1 thread) and 1.53x (2 threads) pure 2-D, 1.44x and 1.56x
+with depth friction.
 """
 
 from __future__ import annotations
@@ -66,18 +74,19 @@ def load_mask(spec: str) -> tuple[np.ndarray, str]:
     return np.ascontiguousarray(image[::-1]).astype(np.uint8), spec
 
 
-def taichi_solver(mask, precision, tolerance, max_steps):
+def taichi_solver(mask, precision, tolerance, max_steps, depth_lu=None):
     """(advance(steps) that synchronises, steady-state solve) for our solver."""
     import lbm
 
-    config = lbm.SolverConfig(precision=precision, tolerance=tolerance, max_steps=max_steps)
+    config = lbm.SolverConfig(precision=precision, tolerance=tolerance, max_steps=max_steps,
+                              depth_lu=depth_lu)
     lattice = lbm.BatchedLattice(mask, config)
-    lattice.advance(4)  # compile
-    lattice.cell_fields()
+    lattice.advance(16)  # compile
+    lattice.measure()
 
     def advance(steps: int) -> None:
         lattice.advance(steps)
-        lattice.cell_fields()  # copies to the host, so the timing includes all work
+        lattice.measure()  # brings per-row sums to the host, so the timing includes all work
 
     def steady() -> dict:
         started = time.perf_counter()
@@ -154,15 +163,22 @@ def lbmpy_solver(mask, precision, threads, tolerance, max_steps):
     return loop.run, steady, setup_s
 
 
-def best_times(advancers: dict, steps: int, rounds: int) -> dict:
-    """Best wall time of ``steps`` steps per solver, the solvers taking turns each round."""
-    best = {name: float("inf") for name in advancers}
+def alternating_rates(advancers: dict, steps: int, rounds: int, cells: dict) -> dict:
+    """Fluid-cell updates per second of each solver in each round, the solvers taking turns."""
+    rates = {name: [] for name in advancers}
     for _ in range(rounds):
         for name, advance in advancers.items():
             started = time.perf_counter()
             advance(steps)
-            best[name] = min(best[name], time.perf_counter() - started)
-    return best
+            rates[name].append(cells[name] * steps / (time.perf_counter() - started))
+    return {name: np.array(values) for name, values in rates.items()}
+
+
+def spread(values: np.ndarray) -> str:
+    """'median (quartiles q1-q3, range lo-hi)' of a sample."""
+    q1, median, q3 = np.percentile(values, [25, 50, 75])
+    return (f"{median:.2f} (quartiles {q1:.2f}-{q3:.2f}, range {values.min():.2f}-"
+            f"{values.max():.2f}, n = {values.size})")
 
 
 def main() -> None:
@@ -171,12 +187,16 @@ def main() -> None:
     parser.add_argument("--geometry", default="default", help="'default' or an image path")
     parser.add_argument("--precision", choices=["f32", "f64"], default="f64")
     parser.add_argument("--threads", type=int, default=2, help="CPU threads for both solvers")
-    parser.add_argument("--steps", type=int, default=1000, help="steps per throughput timing")
-    parser.add_argument("--rounds", type=int, default=5,
-                        help="timing rounds, the solvers taking turns; the best counts")
+    parser.add_argument("--steps", type=int, default=400, help="steps per timing")
+    parser.add_argument("--rounds", type=int, default=15,
+                        help="timing rounds, the solvers taking turns; medians are reported")
     parser.add_argument("--tol", type=float, default=1e-6, help="steady-state tolerance")
     parser.add_argument("--max-steps", type=int, default=40_000, help="steady-state step cap")
+    parser.add_argument("--no-steady", action="store_true", help="skip the steady-state solves")
+    parser.add_argument("--omp-wait-policy", default=os.environ.get("OMP_WAIT_POLICY", "PASSIVE"),
+                        choices=["PASSIVE", "ACTIVE"], help="OpenMP wait policy for lbmpy")
     args = parser.parse_args()
+    os.environ["OMP_WAIT_POLICY"] = args.omp_wait_policy  # before lbmpy loads its OpenMP code
 
     from taichi_capillary.runtime import init_taichi
 
@@ -186,43 +206,51 @@ def main() -> None:
     bandwidth = copy_bandwidth_gb_s()
     value_bytes = 8 if args.precision == "f64" else 4
     print(f"geometry {name}: {mask.shape[1]}x{mask.shape[0]}, {fluid_cells} fluid cells "
-          f"({fluid_cells / mask.size:.3f}); {args.precision}, {args.threads} threads")
+          f"({fluid_cells / mask.size:.3f}); {args.precision}, {args.threads} threads, "
+          f"OMP_WAIT_POLICY={args.omp_wait_policy}")
     print(f"copy bandwidth: {bandwidth:.1f} GB/s (read + write)")
 
     advancers, steadies = {}, {}
     advancers["ours"], steadies["ours"] = taichi_solver(mask, args.precision, args.tol,
                                                         args.max_steps)
+    advancers["ours, depth friction"], _ = taichi_solver(mask, args.precision, args.tol,
+                                                         args.max_steps, depth_lu=20.0)
     setup_s = None
     try:
         advancers["lbmpy"], steadies["lbmpy"], setup_s = lbmpy_solver(
             mask, args.precision, args.threads, args.tol, args.max_steps)
     except ImportError as error:
         print(f"lbmpy not available ({error}); install the 'bench' extra to compare")
-    best = best_times(advancers, args.steps, args.rounds)
-    results = {name: {"rate": fluid_cells * args.steps / best[name], **steady()}
-               for name, steady in steadies.items()}
+    cells = {name: fluid_cells for name in advancers}
+    rates = alternating_rates(advancers, args.steps, args.rounds, cells)
     # bytes per fluid-cell update: ours reads and writes 9 populations and reads 8 int32
     # gather indices; lbmpy streams every cell of the dense grid (9 read + 9 written per cell)
     traffic = {"ours": 2 * 9 * value_bytes + 8 * 4,
+               "ours, depth friction": 2 * 9 * value_bytes + 8 * 4,
                "lbmpy": 2 * 9 * value_bytes * mask.size / fluid_cells}
-    labels = {"ours": "taichi-capillary lbm (sparse)", "lbmpy": "lbmpy 2.0 (dense, generated C)"}
-    print(f"{'solver':<31}{'fluid-cell updates/s':>21}{'steady (s)':>11}{'steps':>7}"
-          f"{'at best rate (s)':>17}{'of memory bound':>16}")
-    for name, result in results.items():
-        flag = "" if result["converged"] else " (cap)"
-        compute_s = result["steady_steps"] * fluid_cells / result["rate"]
-        fraction = result["rate"] * traffic[name] / 1e9 / bandwidth
-        print(f"{labels[name]:<31}{result['rate'] / 1e6:>17.2f} M/s{result['steady_s']:>11.1f}"
-              f"{result['steady_steps']:>7}{flag}{compute_s:>17.1f}{fraction:>16.1%}")
-    if "lbmpy" in results:
-        ours, theirs = results["ours"], results["lbmpy"]
-        print(f"ratio ours/lbmpy: {ours['rate'] / theirs['rate']:.2f}x fluid-cell updates/s, "
-              f"{theirs['steady_s'] / ours['steady_s']:.2f}x faster to the steady state "
-              f"(lbmpy code generation {setup_s:.1f} s, excluded)")
-        fluid = mask != 0
-        scale = np.abs(ours["velocity"][fluid]).max()
-        agreement = np.abs(ours["velocity"][fluid] - theirs["velocity"][fluid]).max() / scale
-        print(f"steady fields agree to {agreement:.1e} (max |u_ours - u_lbmpy| / max |u|)")
+    print(f"fluid-cell updates per second, {args.rounds} alternating rounds of {args.steps} "
+          "steps (M/s):")
+    for name, values in rates.items():
+        fraction = np.median(values) * traffic[name] / 1e9 / bandwidth
+        print(f"  {name:<22} {spread(values / 1e6)}; {fraction:.1%} of the memory bound")
+    if "lbmpy" in rates:
+        print(f"ratio ours/lbmpy per round: {spread(rates['ours'] / rates['lbmpy'])}")
+        print("ratio ours with depth friction / lbmpy pure 2-D per round: "
+              f"{spread(rates['ours, depth friction'] / rates['lbmpy'])}")
+    if not args.no_steady:
+        results = {name: steady() for name, steady in steadies.items()}
+        for name, result in results.items():
+            flag = "" if result["converged"] else " (cap)"
+            print(f"steady state, {name}: {result['steady_s']:.1f} s, "
+                  f"{result['steady_steps']} steps{flag}")
+        if "lbmpy" in results:
+            ours, theirs = results["ours"], results["lbmpy"]
+            print(f"{theirs['steady_s'] / ours['steady_s']:.2f}x faster to the steady state "
+                  f"(lbmpy code generation {setup_s:.1f} s, excluded)")
+            fluid = mask != 0
+            scale = np.abs(ours["velocity"][fluid]).max()
+            agreement = np.abs(ours["velocity"][fluid] - theirs["velocity"][fluid]).max() / scale
+            print(f"steady fields agree to {agreement:.1e} (max |u_ours - u_lbmpy| / max |u|)")
     print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 

@@ -3,23 +3,36 @@
 Knows masks and fields only: nothing here imports ``taichi_capillary`` or ``rl``.
 TRT collision (magic parameter 3/16), Guo forcing, half-way bounce-back walls, periodic in y,
 optional linear depth friction, float32 or float64, Taichi CPU or CUDA. Only fluid cells are
-stored, and several same-size masks can be advanced in one launch (``BatchedLattice``).
+stored, several steps run per kernel launch, and several same-size masks can be advanced in one
+launch (``BatchedLattice``). Warm re-solves after a change of the mask: ``lbm.resolve``.
 Taichi must be initialised by the caller before a lattice is built.
 """
 
-from lbm.batch import BatchedLattice
+from lbm.batch import BatchedLattice, Measures
 from lbm.config import SolverConfig
 from lbm.lattice import Topology, build_topology, depth_friction_lu, trt_rates
-from lbm.solver import SteadyFlow, solve_steady, solve_steady_batch
+from lbm.resolve import (
+    periodic_components,
+    resolve_steady,
+    resolve_steady_batch,
+    transfer_populations,
+)
+from lbm.solver import SteadyFlow, run_to_steady, solve_steady, solve_steady_batch
 
 __all__ = [
     "BatchedLattice",
+    "Measures",
     "SolverConfig",
     "SteadyFlow",
     "Topology",
     "build_topology",
     "depth_friction_lu",
+    "periodic_components",
+    "resolve_steady",
+    "resolve_steady_batch",
+    "run_to_steady",
     "solve_steady",
     "solve_steady_batch",
+    "transfer_populations",
     "trt_rates",
 ]

@@ -1,21 +1,29 @@
-"""A batch of same-size D2Q9 lattices advanced together, one kernel launch per step or two.
+"""A batch of same-size D2Q9 lattices advanced together, several steps per kernel launch.
 
-State lives in torch tensors on the device Taichi runs on (zero-copy kernel arguments), so the
-same code runs on Taichi CPU and CUDA. Only wall-free (fluid) cells are stored.
+The populations and the pull table live in Taichi fields borrowed from ``lbm.storage`` (on the
+device Taichi runs on); per-cell outputs and the steady-state sums go through torch tensors on
+that device. Only wall-free (fluid) cells are stored. A lattice holds its fields until
+``close()`` (also on garbage collection, or at the end of a ``with`` block).
 """
 
 from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 import torch
 
-from lbm import kernels
+from lbm import kernels, storage
 from lbm.config import SolverConfig
 from lbm.lattice import Topology, build_topology
 
 _TORCH_DTYPE = {"f32": torch.float32, "f64": torch.float64}
 _TAICHI_DTYPE = {"f32": ti.f32, "f64": ti.f64}
+STEPS_PER_LAUNCH = 8
+"""Time steps per launch of the step kernel (4 ping-pong pairs). 8 gave ~15 % more fluid-cell
+updates per second than 2 on two CPU threads; more adds compile time and no speed."""
 
 
 def taichi_device() -> torch.device:
@@ -33,6 +41,28 @@ def taichi_device() -> torch.device:
     return torch.device("cuda" if arch == ti.cuda else "cpu")
 
 
+@dataclass(frozen=True)
+class Measures:
+    """What one ``BatchedLattice.measure`` call reports, per lattice (lattice units)."""
+
+    change_squared: np.ndarray
+    """float64 [B]: sum over fluid cells of |u - u_ref|^2 (u_ref: velocity at the last call)."""
+    norm_squared: np.ndarray
+    """float64 [B]: sum over fluid cells of |u|^2."""
+    flux_per_row: np.ndarray
+    """float64 [B, ny]: mass per step through the cut between rows j and j + 1 (+y positive)."""
+    mass: np.ndarray
+    """float64 [B]: sum over fluid cells of rho - 1 (conserved by every step)."""
+
+    @property
+    def residual(self) -> np.ndarray:
+        """[B]: ||u - u_ref|| / ||u|| (0 if both vanish, inf if only u is zero)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(self.norm_squared > 0,
+                            np.sqrt(self.change_squared / self.norm_squared),
+                            np.where(self.change_squared > 0, np.inf, 0.0))
+
+
 class BatchedLattice:
     """B masks of the same size [ny, nx], periodic in y, walls outside x, solved in one launch.
 
@@ -48,18 +78,43 @@ class BatchedLattice:
         self.dtype = _TORCH_DTYPE[config.precision]
         self._real = _TAICHI_DTYPE[config.precision]
         n = self.topology.n_cells
-        self._source = torch.from_numpy(self.topology.source).to(self.device).contiguous()
-        self._buffers = [torch.zeros(9 * n, dtype=self.dtype, device=self.device)
-                         for _ in range(2)]
-        self._current = 0
+        self._fields = storage.acquire(n, config.precision)
+        self._closed = False
+        self._finalizer = weakref.finalize(self, storage.release, self._fields)
+        capacity = self._fields.capacity
+        source = self.topology.source.astype(np.int64)
+        direction, cell = np.divmod(source, n)  # flat index q * n + m -> q * capacity + m
+        table = np.zeros((9, capacity), dtype=np.int32)
+        table[:, :n] = direction * capacity + cell
+        self._fields.source.from_numpy(table)
         self._density = torch.zeros(n, dtype=self.dtype, device=self.device)
         self._velocity = torch.zeros((n, 2), dtype=self.dtype, device=self.device)
-        self.steps = 0
-        """Time steps taken since the populations were last set."""
+        self._measure_arrays = None
+        force_x, force_y = 0.0, -float(config.force_lu)
+        friction = float(config.friction_lu)
         omega_plus, omega_minus = config.rates
-        self._collision_args = (0.0, -float(config.force_lu), float(config.friction_lu),
-                                float(omega_plus), float(omega_minus))
-        self._flux_links = None
+        self._args = (force_x, force_y, friction, float(omega_plus), float(omega_minus))
+        self._switches = (force_x != 0.0, friction != 0.0)
+        self.set_populations(np.zeros((9, n)))
+
+    # -- bookkeeping ---------------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Give the lattice's fields back to the pool; the lattice is unusable afterwards."""
+        if not self._closed:
+            self._closed = True
+            self._finalizer()
+
+    def __enter__(self) -> BatchedLattice:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def _fields_or_raise(self) -> storage.FieldSet:
+        if self._closed:
+            raise RuntimeError("this lattice was closed; build a new BatchedLattice")
+        return self._fields
 
     @property
     def n_cells(self) -> int:
@@ -71,30 +126,44 @@ class BatchedLattice:
         return self.topology.batch_size
 
     @property
-    def populations(self) -> torch.Tensor:
-        """Current post-collision populations minus their weights, a [9, n_cells] view."""
-        return self._buffers[self._current].view(9, self.n_cells)
+    def nbytes(self) -> int:
+        """Bytes of device memory held by the lattice's fields and per-cell buffers."""
+        per_cell = 3 * (8 if self.config.precision == "f64" else 4) + 8 * 2 + 4
+        return self._fields.nbytes + self.n_cells * per_cell
+
+    # -- state ---------------------------------------------------------------------------------
+
+    def populations(self) -> np.ndarray:
+        """Current post-collision populations minus their weights, float64 [9, n_cells] (a copy)."""
+        f_a = self._fields_or_raise().populations[0]
+        out = torch.empty((9, self.n_cells), dtype=self.dtype, device=self.device)
+        kernels.read_populations(f_a, self.n_cells, out)
+        return out.cpu().numpy().astype(np.float64)
 
     def set_populations(self, values: np.ndarray | torch.Tensor) -> None:
-        """Replace the state with shifted populations [9, n_cells] (f - w)."""
-        values = torch.as_tensor(values, dtype=self.dtype).reshape(9 * self.n_cells)
-        self._buffers[self._current].copy_(values.to(self.device))
+        """Replace the state with shifted populations [9, n_cells] (f - w); resets ``steps``."""
+        f_a = self._fields_or_raise().populations[0]
+        values = torch.as_tensor(values).to(dtype=self.dtype, device=self.device)
+        values = values.reshape(9, self.n_cells).contiguous()
+        kernels.write_populations(f_a, self.n_cells, values)
         self.steps = 0
+        """Time steps taken since the populations were last set."""
 
     def populations_dense(self) -> np.ndarray:
         """Shifted populations as [B, 9, ny, nx] (zero in walls), e.g. to warm-start a new mask."""
         topo = self.topology
         ny, nx = topo.shape
         out = np.zeros((topo.batch_size, 9, ny, nx), dtype=np.float64)
-        values = self.populations.cpu().numpy()
+        values = self.populations()
         for q in range(9):
             out[topo.batch, q, topo.row, topo.column] = values[q]
         return out
 
     def warm_start(self, dense: np.ndarray) -> None:
-        """Start from shifted populations [B, 9, ny, nx] of a related solve (e.g. another mask).
+        """Start from shifted populations [B, 9, ny, nx] given on the grid (zero in walls).
 
-        Cells that are fluid here but were wall there start at rest (their values are zero).
+        The values at this lattice's fluid cells are taken as they are; see
+        ``lbm.resolve.transfer_populations`` to carry a state over to a changed mask.
         """
         topo = self.topology
         dense = np.asarray(dense)
@@ -106,24 +175,33 @@ class BatchedLattice:
         values = np.stack([dense[topo.batch, q, topo.row, topo.column] for q in range(9)])
         self.set_populations(values)
 
+    # -- time stepping -------------------------------------------------------------------------
+
     def advance(self, steps: int) -> None:
-        """Take ``steps`` time steps (two per launch where possible)."""
+        """Take ``steps`` time steps (``STEPS_PER_LAUNCH`` per launch where possible)."""
         if steps < 0:
             raise ValueError(f"steps must be >= 0, got {steps}")
-        here, other = self._buffers[self._current], self._buffers[1 - self._current]
-        for _ in range(steps // 2):
-            kernels.stream_collide_twice(here, other, self._source, *self._collision_args,
-                                         self._real)
-        if steps % 2:
-            kernels.stream_collide(here, other, self._source, *self._collision_args, self._real)
-            self._current = 1 - self._current
+        fields = self._fields_or_raise()
+        f_a, f_b = fields.populations
+        common = (fields.source, self.n_cells, *self._args, *self._switches, self._real)
+        full, rest = divmod(steps, STEPS_PER_LAUNCH)
+        for _ in range(full):
+            kernels.advance_pairs(f_a, f_b, *common, STEPS_PER_LAUNCH // 2)
+        for _ in range(rest // 2):
+            kernels.advance_pairs(f_a, f_b, *common, 1)
+        if rest % 2:
+            kernels.advance_once(f_a, f_b, *common)
         self.steps += steps
+
+    # -- outputs -------------------------------------------------------------------------------
 
     def cell_fields(self) -> tuple[np.ndarray, np.ndarray]:
         """(density [n_cells], velocity [n_cells, 2]) of the current state, as float64 NumPy."""
-        force_x, force_y, friction = self._collision_args[:3]
-        kernels.macroscopic(self.populations.reshape(-1), self._source, self._density,
-                            self._velocity, force_x, force_y, friction, self._real)
+        fields = self._fields_or_raise()
+        force_x, force_y, friction = self._args[:3]
+        kernels.macroscopic(fields.populations[0], fields.source, self.n_cells, self._density,
+                            self._velocity, force_x, force_y, friction, *self._switches,
+                            self._real)
         return (self._density.cpu().numpy().astype(np.float64),
                 self._velocity.cpu().numpy().astype(np.float64))
 
@@ -135,16 +213,54 @@ class BatchedLattice:
         out[topo.batch, topo.row, topo.column] = cell_values
         return out
 
+    def _measure_buffers(self):
+        if self._measure_arrays is None:
+            topo = self.topology
+            ny = topo.shape[0]
+            rows = topo.batch.astype(np.int64) * ny + topo.row
+            row_start = np.searchsorted(rows, np.arange(topo.batch_size * ny + 1))
+            open_link = topo.is_open_link()
+            bits = np.zeros(topo.n_cells, dtype=np.int32)
+            for q in (*kernels.UP_BITS, *kernels.DOWN_BITS):
+                bits |= open_link[q].astype(np.int32) << q
+            self._measure_arrays = (
+                torch.from_numpy(row_start.astype(np.int32)).to(self.device),
+                torch.from_numpy(bits).to(self.device),
+                torch.zeros((topo.n_cells, 2), dtype=torch.float64, device=self.device),
+                torch.zeros((topo.batch_size * ny, kernels.MEASURE_COLUMNS), dtype=torch.float64,
+                            device=self.device),
+            )
+        return self._measure_arrays
+
+    def measure(self) -> Measures:
+        """Velocity change since the last call, |u|^2, flux per cut and mass, per lattice.
+
+        One pass over the fluid cells on the device; only per-row sums come back. The first
+        call compares with u = 0.
+        """
+        fields = self._fields_or_raise()
+        row_start, bits, reference, sums = self._measure_buffers()
+        force_x, force_y, friction = self._args[:3]
+        kernels.measure(fields.populations[0], fields.source, row_start, bits, reference, sums,
+                        force_x, force_y, friction, *self._switches, self._real)
+        rows = sums.cpu().numpy()
+        batch_size, ny = self.batch_size, self.topology.shape[0]
+        per_row = rows.reshape(batch_size, ny, kernels.MEASURE_COLUMNS)
+        up, down = per_row[..., 2], per_row[..., 3]
+        return Measures(
+            change_squared=per_row[..., 0].sum(axis=1), norm_squared=per_row[..., 1].sum(axis=1),
+            flux_per_row=up - np.roll(down, -1, axis=1), mass=per_row[..., 4].sum(axis=1),
+        )
+
     def flux_per_row(self) -> np.ndarray:
         """[B, ny]: mass crossing the cut between rows j and j+1 (mod ny) per step, +y positive.
 
         Counted on the lattice links: the post-collision populations that stream across the cut
         between two fluid cells. At steady state every cut carries the same flux.
         """
-        if self._flux_links is None:
-            self._flux_links = self.topology.flux_links()
-        index, cut, sign = self._flux_links
-        values = self.populations.reshape(-1).cpu().numpy().astype(np.float64)
-        ny = self.topology.shape[0]
+        topo = self.topology
+        index, cut, sign = topo.flux_links()
+        values = self.populations().reshape(-1)
+        ny = topo.shape[0]
         flux = np.bincount(cut, weights=sign * values[index], minlength=self.batch_size * ny)
         return flux.reshape(self.batch_size, ny)

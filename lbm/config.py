@@ -9,6 +9,9 @@ from dataclasses import dataclass
 from lbm.lattice import MAGIC_LAMBDA, depth_friction_lu, trt_rates
 
 PRECISIONS = ("f32", "f64")
+STOP_RULES = ("velocity_and_flux", "cut_flux")
+SETTLE_CHECKS = 2
+"""Consecutive checks on which the cut-flux error estimate must be below ``flux_tolerance``."""
 
 
 @dataclass(frozen=True)
@@ -33,7 +36,30 @@ class SolverConfig:
     """Steady when ||u(t) - u(t-window)|| / ||u(t)|| and the relative change of the mean flux
     over the window are both below this; 0 runs exactly max_steps."""
     check_interval_steps: int = 100
-    """Window of the steady-state test, in steps."""
+    """Window of the steady-state test, in steps; even, because a pure 2-D flow can carry an
+    undamped oscillation of period two steps that an odd window would see as unsteadiness."""
+    stop_rule: str = "velocity_and_flux"
+    """"velocity_and_flux": stop on ``tolerance`` (both changes above). "cut_flux": stop when the
+    flux Q through the cut has settled: with dQ_k its change over the k-th window and
+    r = dQ_k / dQ_(k-1), the estimated remaining relative error
+    |dQ_k| / |Q| * max(1, r / (1 - r)) (the sum of a geometric tail; infinite unless |r| < 1)
+    and the velocity change over the window are both below ``flux_tolerance`` at
+    ``SETTLE_CHECKS`` = 2 consecutive checks. Meant for re-solves whose output is the flux (leak
+    rates): on the default bed with robots its flux error stayed below 2 ``flux_tolerance``,
+    where the default rule at ``tolerance`` = t left errors up to 10 t (measured by
+    ``benchmarks/lbm_resolve.py``)."""
+    flux_tolerance: float = 1e-4
+    """Relative error allowed on the cut flux by ``stop_rule = "cut_flux"``; 0 runs max_steps."""
+    cut_row: int | None = None
+    """Cut between rows ``cut_row`` and ``cut_row + 1`` watched by the "cut_flux" rule; None: the
+    mean flux over all cuts (equal to every cut's flux at steady state)."""
+    extrapolation_depth: int = 0
+    """0: plain time stepping. n >= 2: every n windows, replace the state by the reduced-rank
+    extrapolation (RRE) of the last n + 1 window-end states, the combination with weights
+    summing to 1 that minimises the norm of the combined window-to-window changes (for a linear
+    iteration this removes up to n slow modes at once). The stopping rule is always judged on
+    plain windows after the last extrapolation. Costs n + 1 host copies of the populations;
+    12 cut the steps to the steady state 3-4x on the default bed."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -51,8 +77,21 @@ class SolverConfig:
              f"max_steps must be a positive integer, got {self.max_steps!r}"),
             (self.tolerance >= 0,
              f"tolerance must be >= 0 (0: run max_steps), got {self.tolerance}"),
-            (isinstance(self.check_interval_steps, int) and self.check_interval_steps >= 1,
-             f"check_interval_steps must be a positive integer, got {self.check_interval_steps!r}"),
+            (isinstance(self.check_interval_steps, int) and self.check_interval_steps >= 2
+             and self.check_interval_steps % 2 == 0,
+             f"check_interval_steps must be a positive even integer (a pure 2-D flow can "
+             f"oscillate with period 2), got {self.check_interval_steps!r}"),
+            (self.stop_rule in STOP_RULES,
+             f"stop_rule must be one of {STOP_RULES}, got {self.stop_rule!r}"),
+            (self.flux_tolerance >= 0,
+             f"flux_tolerance must be >= 0 (0: run max_steps), got {self.flux_tolerance}"),
+            (self.cut_row is None or (isinstance(self.cut_row, int) and self.cut_row >= 0),
+             f"cut_row must be None (mean over all cuts) or a row index >= 0, "
+             f"got {self.cut_row!r}"),
+            (isinstance(self.extrapolation_depth, int)
+             and (self.extrapolation_depth == 0 or 2 <= self.extrapolation_depth <= 64),
+             f"extrapolation_depth must be 0 (off) or an integer in 2..64, "
+             f"got {self.extrapolation_depth!r}"),
         ]
         for ok, message in checks:
             if not ok:

@@ -1,11 +1,22 @@
 """Steady-state driver: advance a batch of lattices until the flow stops changing, or a step cap.
 
-Stopping rule (per lattice, every ``check_interval_steps``):
-``||u(t) - u(t - window)|| / ||u(t)|| < tolerance`` over fluid cells AND
-``|Q(t) - Q(t - window)| / |Q(t)| < tolerance`` for the mean flux Q through the horizontal cuts.
-The first window is shortened so that the last check always closes on the final step: with
-``tolerance = 0`` a solve runs exactly ``max_steps`` steps and its residual covers the last full
-window.
+Stopping rules (per lattice, every ``check_interval_steps``; ``SolverConfig.stop_rule``):
+
+- "velocity_and_flux" (default): ``||u(t) - u(t - window)|| / ||u(t)|| < tolerance`` over fluid
+  cells AND ``|Q(t) - Q(t - window)| / |Q(t)| < tolerance`` for the mean flux Q through the
+  horizontal cuts.
+- "cut_flux": the flux through the watched cut has settled: the estimated remaining relative
+  error |dQ| / |Q| * max(1, r / (1 - r)), r the ratio of its last two window changes, and the
+  velocity change ||u(t) - u(t - window)|| / ||u(t)|| are both below ``flux_tolerance`` at two
+  consecutive checks (the second condition keeps a chance small change in a fast transient, as
+  after an extrapolation, from stopping the solve).
+
+The first window is shortened so that the last check always closes on the final step: with a
+zero tolerance a solve runs exactly ``max_steps`` steps and its residual covers the last full
+window. With ``extrapolation_depth`` > 0 the state is replaced every that many windows by its
+reduced-rank extrapolation (``lbm.extrapolation``); the rules are judged on the plain windows
+that follow. The measurements run on the device (``BatchedLattice.measure``); only per-row sums
+come back to the host.
 """
 
 from __future__ import annotations
@@ -15,8 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lbm.batch import BatchedLattice
-from lbm.config import SolverConfig
+from lbm.batch import BatchedLattice, Measures
+from lbm.config import SETTLE_CHECKS, SolverConfig
+from lbm.extrapolation import Extrapolator
 
 ProgressCallback = Callable[[int, int, float], None]
 """Called as ``progress(steps_done, max_steps, worst_residual)`` after each check."""
@@ -29,11 +41,14 @@ class SteadyFlow:
     mask: np.ndarray
     """uint8 [ny, nx], 1 = fluid."""
     velocity: np.ndarray
-    """float64 [ny, nx, 2]: (ux, uy) with the half-force shift, zero in walls."""
+    """float64 [ny, nx, 2]: (ux, uy) with the half-force shift, zero in walls; the mean of the
+    states after ``steps`` and ``steps + 1`` (removes an undamped period-2 oscillation that pure
+    2-D flows can carry; with depth friction it is damped and the mean changes nothing)."""
     density: np.ndarray
-    """float64 [ny, nx]: density, 0 in walls."""
+    """float64 [ny, nx]: density, 0 in walls (two-step mean)."""
     flux_per_row: np.ndarray
-    """float64 [ny]: mass per step through the cut between rows j and j+1 (+y positive)."""
+    """float64 [ny]: mass per step through the cut between rows j and j+1 (+y positive), counted
+    on the lattice links (two-step mean)."""
     converged: bool
     """Whether the stopping rule was met before the step cap."""
     steps: int
@@ -44,6 +59,15 @@ class SteadyFlow:
     """Last relative change of the mean flux over one window."""
     history: np.ndarray
     """float64 [n_checks, 4]: (step, residual, flux_change, mean flux) at each check."""
+    flux_error_estimate: float = float("nan")
+    """Last estimated remaining relative error of the watched cut flux (see ``stop_rule``);
+    nan before two equal windows."""
+    extrapolations: int = 0
+    """How many times the state was replaced by its extrapolation."""
+    populations: np.ndarray | None = None
+    """float64 [9, ny, nx] shifted post-collision populations after ``steps`` (zero in walls)
+    when the solve was asked to keep them (``keep_populations=True``): the start of a warm
+    re-solve."""
 
     @property
     def speed(self) -> np.ndarray:
@@ -60,12 +84,169 @@ class SteadyFlow:
         """max |u| / mean |u| over fluid cells."""
         return float(self.speed.max() / self.mean_speed)
 
+    @property
+    def mean_flux(self) -> float:
+        """Mean of ``flux_per_row`` (the flux through any cut at steady state)."""
+        return float(self.flux_per_row.mean())
 
-def _relative_change(new: float, old: float) -> float:
-    scale = abs(new)
-    if scale == 0.0:
-        return 0.0 if old == 0.0 else float("inf")
-    return abs(new - old) / scale
+
+def _relative_change(new: np.ndarray, old: np.ndarray) -> np.ndarray:
+    scale = np.abs(new)
+    difference = np.abs(new - old)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(scale > 0, difference / scale, np.where(difference > 0, np.inf, 0.0))
+
+
+class FluxSettling:
+    """The "cut_flux" estimate: remaining relative error of a flux from its last two changes.
+
+    With dQ_k = Q_k - Q_(k-1) over equal windows and r = dQ_k / dQ_(k-1): if |r| < 1 the
+    estimate is |dQ_k| / |Q_k| * max(1, r / (1 - r)) (the rest of a geometric tail, or one change
+    when the sign alternates), else infinity. ``settled_checks`` counts consecutive checks at
+    which the estimate and the velocity change were both below the tolerance.
+    """
+
+    def __init__(self, batch_size: int, tolerance: float) -> None:
+        self.tolerance = tolerance
+        self.flux = np.full(batch_size, np.nan)
+        self.change = np.full(batch_size, np.nan)
+        self.estimate = np.full(batch_size, np.nan)
+        self.settled_checks = np.zeros(batch_size, dtype=np.int64)
+
+    def restart(self, flux: np.ndarray, which: np.ndarray | None = None) -> None:
+        """Start afresh from ``flux`` (for the lattices selected by ``which``, default all)."""
+        which = np.ones(self.flux.shape, dtype=bool) if which is None else which
+        self.flux = np.where(which, flux, self.flux)
+        self.change = np.where(which, np.nan, self.change)
+        self.estimate = np.where(which, np.nan, self.estimate)
+        self.settled_checks = np.where(which, 0, self.settled_checks)
+
+    def update(self, flux: np.ndarray, residual: np.ndarray,
+               equal_window: bool = True) -> np.ndarray:
+        """Take the flux and velocity change at the end of the next window; returns the
+        estimates [B]."""
+        change = flux - self.flux
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = change / self.change if equal_window else np.full(change.shape, np.nan)
+            relative = np.abs(change) / np.abs(flux)
+            tail = np.where(np.abs(ratio) < 1, np.maximum(1.0, ratio / (1.0 - ratio)), np.inf)
+            estimate = np.where(np.isfinite(ratio), relative * tail, np.inf)
+            estimate = np.where(change == 0, 0.0, estimate)
+        self.flux, self.change, self.estimate = flux, change, estimate
+        below = (estimate < self.tolerance) & (residual < self.tolerance)
+        self.settled_checks = np.where(below, self.settled_checks + 1, 0)
+        return estimate
+
+    @property
+    def settled(self) -> np.ndarray:
+        """[B]: the estimate was below the tolerance at ``SETTLE_CHECKS`` checks in a row."""
+        return self.settled_checks >= SETTLE_CHECKS
+
+
+def _watched_flux(measures: Measures, cut_row: int | None) -> np.ndarray:
+    if cut_row is None:
+        return measures.flux_per_row.mean(axis=1)
+    return measures.flux_per_row[:, cut_row]
+
+
+def run_to_steady(
+    lattice: BatchedLattice,
+    config: SolverConfig,
+    progress: ProgressCallback | None = None,
+    keep_populations: bool = False,
+) -> list[SteadyFlow]:
+    """Advance ``lattice`` from its current state until each lattice meets the stopping rule.
+
+    The lattice ends one step after the reported ``steps`` (the fields are two-step means).
+
+    Returns:
+        One ``SteadyFlow`` per mask; ``steps`` counts from the state the lattice had.
+    """
+    topo = lattice.topology
+    batch_size = lattice.batch_size
+    window = config.check_interval_steps
+    ny = topo.shape[0]
+    if config.cut_row is not None and config.cut_row >= ny:
+        raise ValueError(f"cut_row {config.cut_row} is outside the {ny} rows of the mask")
+    flux_rule = config.stop_rule == "cut_flux"
+    measures = lattice.measure()  # the reference velocity for the first window
+    flux_old = measures.flux_per_row.mean(axis=1)
+    settling = FluxSettling(batch_size, config.flux_tolerance)
+    settling.restart(_watched_flux(measures, config.cut_row))
+    residual = np.full(batch_size, np.inf)
+    flux_change = np.full(batch_size, np.inf)
+    history: list[list[tuple[float, float, float, float]]] = [[] for _ in range(batch_size)]
+    converged = np.zeros(batch_size, dtype=bool)
+    extrapolator = None
+    if config.extrapolation_depth:
+        starts = np.searchsorted(topo.batch, np.arange(batch_size + 1))
+        extrapolator = Extrapolator(config.extrapolation_depth, starts)
+    extrapolations = np.zeros(batch_size, dtype=np.int64)
+    steps = 0
+    last_window = 0
+    first = config.max_steps % window or window
+    while steps < config.max_steps:
+        this_window = first if steps == 0 else window
+        lattice.advance(this_window)
+        steps += this_window
+        measures = lattice.measure()
+        residual = measures.residual
+        flux = measures.flux_per_row.mean(axis=1)
+        flux_change = _relative_change(flux, flux_old)
+        flux_old = flux
+        settling.update(_watched_flux(measures, config.cut_row), residual,
+                        this_window == last_window)
+        last_window = this_window
+        for b in range(batch_size):
+            history[b].append((steps, residual[b], flux_change[b], flux[b]))
+        # A lattice that met the rule stays converged while the rest of the batch finishes.
+        if flux_rule:
+            converged |= settling.settled
+        else:
+            converged |= (residual < config.tolerance) & (flux_change < config.tolerance)
+        if progress is not None:
+            progress(steps, config.max_steps, float(np.max(residual)))
+        if not (np.all(np.isfinite(flux)) and np.all(np.isfinite(measures.norm_squared))):
+            raise FloatingPointError(
+                f"the flow became non-finite after {steps} steps; lower force_lu or "
+                "check the mask (isolated one-pixel features, unstable viscosity)"
+            )
+        if converged.all():
+            break
+        if extrapolator is not None and steps < config.max_steps and this_window == window:
+            extrapolator.add(lattice.populations())
+            if extrapolator.full:
+                state, done = extrapolator.extrapolate(~converged)
+                if done.any():
+                    lattice.set_populations(state)
+                    extrapolations += done
+                    measures = lattice.measure()  # windows restart from the extrapolated state
+                    flux_old = np.where(done, measures.flux_per_row.mean(axis=1), flux_old)
+                    settling.restart(_watched_flux(measures, config.cut_row), done)
+                extrapolator.restart(state)
+    dense_populations = lattice.populations_dense() if keep_populations else None
+    # Report the mean of the states after steps t and t + 1: a pure 2-D flow can carry an
+    # undamped oscillation of period two steps (u_y alternating from row to row), invisible to
+    # the even windows of the stopping rule and different after a warm start.
+    density, velocity = lattice.cell_fields()
+    flux_rows = lattice.measure().flux_per_row
+    lattice.advance(1)
+    density_next, velocity_next = lattice.cell_fields()
+    flux_rows = (flux_rows + lattice.measure().flux_per_row) / 2
+    dense_velocity = lattice.to_dense((velocity + velocity_next) / 2)
+    dense_density = lattice.to_dense((density + density_next) / 2)
+    return [
+        SteadyFlow(
+            mask=topo.masks[b], velocity=dense_velocity[b], density=dense_density[b],
+            flux_per_row=flux_rows[b], converged=bool(converged[b]), steps=steps,
+            residual=float(residual[b]), flux_change=float(flux_change[b]),
+            history=np.array(history[b], dtype=np.float64).reshape(-1, 4),
+            flux_error_estimate=float(settling.estimate[b]),
+            extrapolations=int(extrapolations[b]),
+            populations=None if dense_populations is None else dense_populations[b],
+        )
+        for b in range(batch_size)
+    ]
 
 
 def solve_steady_batch(
@@ -73,6 +254,7 @@ def solve_steady_batch(
     config: SolverConfig,
     progress: ProgressCallback | None = None,
     initial: np.ndarray | None = None,
+    keep_populations: bool = False,
 ) -> list[SteadyFlow]:
     """Solve B same-size masks [B, ny, nx] together; stop when all are steady or at the cap.
 
@@ -80,67 +262,18 @@ def solve_steady_batch(
         masks: [B, ny, nx] (or [ny, nx]) fluid masks, nonzero = fluid, row j = y index.
         config: solver parameters.
         progress: optional callback ``progress(steps_done, max_steps, worst_residual)``.
-        initial: optional warm start, shifted populations [B, 9, ny, nx] (``BatchedLattice.
-            populations_dense`` of an earlier solve); default: fluid at rest.
+        initial: optional warm start, shifted populations [B, 9, ny, nx] given on the grid and
+            taken as they are at the fluid cells (``lbm.resolve`` prepares them for a changed
+            mask); default: fluid at rest.
+        keep_populations: return the final populations in ``SteadyFlow.populations``.
 
     Returns:
         One ``SteadyFlow`` per mask.
     """
-    lattice = BatchedLattice(masks, config)
-    if initial is not None:
-        lattice.warm_start(initial)
-    topo = lattice.topology
-    batch_size = lattice.batch_size
-    window = config.check_interval_steps
-    cell_batch = topo.batch
-
-    def measure() -> tuple[np.ndarray, np.ndarray]:
-        _, velocity = lattice.cell_fields()
-        return velocity, lattice.flux_per_row().mean(axis=1)
-
-    velocity_old, flux_old = measure()
-    residual = np.full(batch_size, np.inf)
-    flux_change = np.full(batch_size, np.inf)
-    history: list[list[tuple[float, float, float, float]]] = [[] for _ in range(batch_size)]
-    converged = np.zeros(batch_size, dtype=bool)
-    first = config.max_steps % window or window
-    while lattice.steps < config.max_steps:
-        lattice.advance(first if lattice.steps == 0 else window)
-        velocity, flux = measure()
-        difference = np.bincount(cell_batch, weights=((velocity - velocity_old) ** 2).sum(axis=1),
-                                 minlength=batch_size)
-        norm = np.bincount(cell_batch, weights=(velocity**2).sum(axis=1), minlength=batch_size)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            residual = np.where(norm > 0, np.sqrt(difference / norm), np.where(difference > 0,
-                                                                                np.inf, 0.0))
-        flux_change = np.array([_relative_change(flux[b], flux_old[b]) for b in range(batch_size)])
-        for b in range(batch_size):
-            history[b].append((lattice.steps, residual[b], flux_change[b], flux[b]))
-        # A lattice that met the rule stays converged while the rest of the batch finishes.
-        converged |= (residual < config.tolerance) & (flux_change < config.tolerance)
-        velocity_old, flux_old = velocity, flux
-        if progress is not None:
-            progress(lattice.steps, config.max_steps, float(np.max(residual)))
-        if not np.all(np.isfinite(velocity)):
-            raise FloatingPointError(
-                f"the flow became non-finite after {lattice.steps} steps; lower force_lu or "
-                "check the mask (isolated one-pixel features, unstable viscosity)"
-            )
-        if converged.all():
-            break
-    density, velocity = lattice.cell_fields()
-    dense_velocity = lattice.to_dense(velocity)
-    dense_density = lattice.to_dense(density)
-    flux_rows = lattice.flux_per_row()
-    return [
-        SteadyFlow(
-            mask=topo.masks[b], velocity=dense_velocity[b], density=dense_density[b],
-            flux_per_row=flux_rows[b], converged=bool(converged[b]), steps=lattice.steps,
-            residual=float(residual[b]), flux_change=float(flux_change[b]),
-            history=np.array(history[b], dtype=np.float64).reshape(-1, 4),
-        )
-        for b in range(batch_size)
-    ]
+    with BatchedLattice(masks, config) as lattice:
+        if initial is not None:
+            lattice.warm_start(initial)
+        return run_to_steady(lattice, config, progress, keep_populations)
 
 
 def solve_steady(
@@ -148,6 +281,7 @@ def solve_steady(
     config: SolverConfig | None = None,
     progress: ProgressCallback | None = None,
     initial: np.ndarray | None = None,
+    keep_populations: bool = False,
 ) -> SteadyFlow:
     """Solve one mask [ny, nx] (nonzero = fluid) to the steady state; see ``solve_steady_batch``."""
     mask = np.asarray(mask)
@@ -155,4 +289,5 @@ def solve_steady(
         raise ValueError(f"mask must be 2-D [ny, nx], got shape {mask.shape}; "
                          "use solve_steady_batch for several masks")
     initial_batch = None if initial is None else np.asarray(initial).reshape(1, 9, *mask.shape)
-    return solve_steady_batch(mask[None], config or SolverConfig(), progress, initial_batch)[0]
+    return solve_steady_batch(mask[None], config or SolverConfig(), progress, initial_batch,
+                              keep_populations)[0]

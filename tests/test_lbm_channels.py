@@ -101,6 +101,11 @@ def test_warm_start_from_steady_state_is_already_steady(taichi_cpu):
         ({"depth_lu": 1.0}, "too strong"),
         ({"max_steps": 0}, "max_steps"),
         ({"tolerance": -1.0}, "tolerance"),
+        ({"check_interval_steps": 99}, "even"),
+        ({"stop_rule": "flux"}, "stop_rule"),
+        ({"flux_tolerance": -1e-4}, "flux_tolerance"),
+        ({"cut_row": -1}, "cut_row"),
+        ({"extrapolation_depth": 1}, "extrapolation_depth"),
     ],
 )
 def test_solver_config_rejects_bad_values_with_a_hint(changes, message):

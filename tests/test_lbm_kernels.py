@@ -21,88 +21,85 @@ def _random_state(rng, mask, lattice):
     dense = np.where(mask[None] != 0, rng.normal(0.0, 1e-2, (9, *mask.shape)), 0.0)
     topo = lattice.topology
     lattice.set_populations(np.stack([dense[q, topo.row, topo.column] for q in range(9)]))
+    return lattice.populations_dense()[0]  # as stored (rounded in f32)
+
+
+def _lattice(mask, **changes):
+    import lbm
+
+    return lbm.BatchedLattice(mask, lbm.SolverConfig(**changes))
+
+
+def _reference_steps(dense, mask, config, steps, force=None, friction=None):
+    from lbm import reference
+
+    force = (0.0, -config.force_lu) if force is None else force
+    friction = config.friction_lu if friction is None else friction
+    for _ in range(steps):
+        dense = reference.step(dense, mask, force, friction, *config.rates)
     return dense
 
 
-def _sparse_to_dense(lattice, values):
-    topo = lattice.topology
-    out = np.zeros((9, *topo.shape))
-    for q in range(9):
-        out[q, topo.row, topo.column] = values[q]
-    return out
-
-
-def _lattice(mask, precision="f64"):
-    import lbm
-
-    return lbm.BatchedLattice(mask, lbm.SolverConfig(precision=precision))
-
-
-def _step_kernel(lattice, kernel_name, precision="f64"):
+def test_general_step_with_x_force_matches_numpy_reference_f64(taichi_cpu):
     import taichi as ti
-    import torch
 
-    from lbm import kernels
-
-    real = ti.f64 if precision == "f64" else ti.f32
-    here = lattice.populations.reshape(-1)
-    other = torch.zeros_like(here)
-    args = (*FORCE, FRICTION, *RATES, real)
-    if kernel_name == "once":
-        kernels.stream_collide(here, other, lattice._source, *args)
-        return other.view(9, -1).numpy().astype(np.float64)
-    kernels.stream_collide_twice(here, other, lattice._source, *args)
-    return here.view(9, -1).numpy().astype(np.float64)
-
-
-def test_stream_collide_matches_numpy_reference_f64(taichi_cpu):
-    from lbm import reference
+    from lbm import kernels, reference
 
     rng = np.random.default_rng(1)
     mask = _random_mask(rng)
     lattice = _lattice(mask)
     dense = _random_state(rng, mask, lattice)
-    got = _sparse_to_dense(lattice, _step_kernel(lattice, "once"))
+    fields = lattice._fields
+    kernels.advance_once(*fields.populations, fields.source, lattice.n_cells, *FORCE, FRICTION,
+                         *RATES, True, True, ti.f64)
     expected = reference.step(dense, mask, FORCE, FRICTION, *RATES)
-    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(lattice.populations_dense()[0], expected, rtol=0, atol=1e-15)
     assert np.abs(expected).max() > 1e-3  # the comparison is not between zeros
 
 
-def test_two_steps_per_launch_match_two_reference_steps(taichi_cpu):
-    from lbm import reference
-
+@pytest.mark.parametrize("depth_lu", [None, 20.0])
+def test_force_along_y_step_matches_numpy_reference(taichi_cpu, depth_lu):
+    # The fast path folds the friction into the collision coefficients; the reference does not.
     rng = np.random.default_rng(2)
     mask = _random_mask(rng)
-    lattice = _lattice(mask)
+    lattice = _lattice(mask, depth_lu=depth_lu, force_lu=3e-4)
     dense = _random_state(rng, mask, lattice)
-    got = _sparse_to_dense(lattice, _step_kernel(lattice, "twice"))
-    expected = dense
-    for _ in range(2):
-        expected = reference.step(expected, mask, FORCE, FRICTION, *RATES)
-    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
+    lattice.advance(1)
+    expected = _reference_steps(dense, mask, lattice.config, 1)
+    np.testing.assert_allclose(lattice.populations_dense()[0], expected, rtol=0, atol=1e-15)
 
 
-def test_stream_collide_f32_matches_reference_to_single_precision(taichi_cpu):
-    from lbm import reference
+def test_several_steps_per_launch_match_as_many_reference_steps(taichi_cpu):
+    from lbm.batch import STEPS_PER_LAUNCH
 
     rng = np.random.default_rng(3)
     mask = _random_mask(rng)
-    lattice = _lattice(mask, "f32")
+    lattice = _lattice(mask, depth_lu=20.0)
     dense = _random_state(rng, mask, lattice)
-    dense = _sparse_to_dense(lattice, lattice.populations.numpy().astype(np.float64))
-    got = _sparse_to_dense(lattice, _step_kernel(lattice, "once", "f32"))
-    expected = reference.step(dense, mask, FORCE, FRICTION, *RATES)
-    np.testing.assert_allclose(got, expected, rtol=0, atol=4e-7 * np.abs(expected).max())
+    steps = STEPS_PER_LAUNCH + 3  # one full launch, one pair and one single step
+    lattice.advance(steps)
+    expected = _reference_steps(dense, mask, lattice.config, steps)
+    np.testing.assert_allclose(lattice.populations_dense()[0], expected, rtol=0, atol=1e-15)
+    assert lattice.steps == steps
+
+
+def test_step_f32_matches_reference_to_single_precision(taichi_cpu):
+    rng = np.random.default_rng(4)
+    mask = _random_mask(rng)
+    lattice = _lattice(mask, precision="f32", depth_lu=20.0)
+    dense = _random_state(rng, mask, lattice)
+    lattice.advance(1)
+    expected = _reference_steps(dense, mask, lattice.config, 1)
+    np.testing.assert_allclose(lattice.populations_dense()[0], expected, rtol=0,
+                               atol=4e-7 * np.abs(expected).max())
 
 
 def test_macroscopic_matches_numpy_reference(taichi_cpu):
-    import lbm
     from lbm import reference
 
-    rng = np.random.default_rng(4)
+    rng = np.random.default_rng(5)
     mask = _random_mask(rng)
-
-    lattice = lbm.BatchedLattice(mask, lbm.SolverConfig(depth_lu=20.0))
+    lattice = _lattice(mask, depth_lu=20.0)
     dense = _random_state(rng, mask, lattice)
     density, velocity = lattice.cell_fields()
     friction = lattice.config.friction_lu
@@ -111,41 +108,54 @@ def test_macroscopic_matches_numpy_reference(taichi_cpu):
     np.testing.assert_allclose(lattice.to_dense(velocity)[0], u_ref, rtol=0, atol=1e-15)
 
 
-def test_link_flux_per_row_matches_dense_count(taichi_cpu):
+def test_measure_kernel_matches_numpy_sums_and_dense_link_count(taichi_cpu):
     from lbm import reference
 
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(6)
     mask = _random_mask(rng)
-    lattice = _lattice(mask)
-    dense = _random_state(rng, mask, lattice)
-    np.testing.assert_allclose(lattice.flux_per_row()[0], reference.flux_per_row(dense, mask),
+    lattice = _lattice(mask, depth_lu=20.0)
+    force, friction = (0.0, -lattice.config.force_lu), lattice.config.friction_lu
+    before = _random_state(rng, mask, lattice)
+    lattice.measure()  # reference velocity := u(before)
+    lattice.advance(3)
+    after = lattice.populations_dense()[0]
+    measures = lattice.measure()
+    _, u_before = reference.macroscopic(before, mask, force, friction)
+    _, u_after = reference.macroscopic(after, mask, force, friction)
+    np.testing.assert_allclose(measures.change_squared, [((u_after - u_before) ** 2).sum()],
+                               rtol=1e-12)
+    np.testing.assert_allclose(measures.norm_squared, [(u_after**2).sum()], rtol=1e-12)
+    np.testing.assert_allclose(measures.flux_per_row[0], reference.flux_per_row(after, mask),
                                rtol=0, atol=1e-15)
+    np.testing.assert_allclose(measures.flux_per_row, lattice.flux_per_row(), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(measures.mass, [after.sum()], rtol=0, atol=1e-14)
+    assert measures.change_squared[0] > 0 and np.abs(measures.flux_per_row).max() > 1e-4
 
 
 def test_total_mass_is_conserved_by_each_step(taichi_cpu):
-    rng = np.random.default_rng(6)
+    rng = np.random.default_rng(7)
     mask = _random_mask(rng)
-    lattice = _lattice(mask)
+    lattice = _lattice(mask, depth_lu=20.0)
     _random_state(rng, mask, lattice)
-    before = lattice.populations.numpy().sum()
-    lattice.advance(7)
-    after = lattice.populations.numpy().sum()
+    before = lattice.populations().sum()
+    lattice.advance(11)
+    after = lattice.populations().sum()
     assert abs(after - before) < 1e-14 * mask.sum()
 
 
 def test_batched_masks_evolve_exactly_as_separate_lattices(taichi_cpu):
     import lbm
 
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(8)
     masks = np.stack([_random_mask(rng), _random_mask(rng)])
     config = lbm.SolverConfig(depth_lu=20.0)
-    together = lbm.BatchedLattice(masks, config)
-    together.advance(25)
-    dense_together = together.populations_dense()
+    with lbm.BatchedLattice(masks, config) as together:
+        together.advance(25)
+        dense_together = together.populations_dense()
     for b in range(2):
-        alone = lbm.BatchedLattice(masks[b], config)
-        alone.advance(25)
-        np.testing.assert_array_equal(alone.populations_dense()[0], dense_together[b])
+        with lbm.BatchedLattice(masks[b], config) as alone:
+            alone.advance(25)
+            np.testing.assert_array_equal(alone.populations_dense()[0], dense_together[b])
     assert np.abs(dense_together).max() > 0
 
 
@@ -171,6 +181,36 @@ def test_empty_mask_is_rejected_with_a_hint():
         build_topology(np.zeros((4, 4)))
 
 
+@pytest.mark.parametrize("n_cells", [1, 1024, 1025, 38_280, 65_536, 65_537, 1_224_960])
+def test_field_capacity_is_a_short_mantissa_times_a_power_of_two_just_above_the_cells(n_cells):
+    from lbm.storage import MINIMUM_CAPACITY, capacity_for
+
+    capacity = capacity_for(n_cells)
+    assert capacity >= n_cells
+    if n_cells > MINIMUM_CAPACITY:
+        assert capacity < n_cells * 1.125  # at most one mantissa step unused
+        odd = capacity
+        while odd % 2 == 0:
+            odd //= 2
+        assert odd <= 15  # a mantissa of at most four bits: few distinct sizes, few compiles
+
+
+def test_closed_lattice_gives_its_fields_back_for_the_next_one(taichi_cpu):
+    from lbm import storage
+
+    rng = np.random.default_rng(9)
+    first = _lattice(_random_mask(rng))
+    first.close()
+    held = storage.pool_bytes()
+    second = _lattice(_random_mask(rng))  # a different mask of similar size
+    assert storage.pool_bytes() == held  # no new fields: the compiled kernels are reused
+    assert second._fields.in_use and first._closed
+    with pytest.raises(RuntimeError, match="closed"):
+        first.advance(1)
+    second.close()
+    assert not second._fields.in_use
+
+
 _THREAD_SCRIPT = """
 import hashlib, sys
 import numpy as np
@@ -179,8 +219,10 @@ init_taichi("cpu", threads=int(sys.argv[1]))
 import lbm
 rng = np.random.default_rng(3)
 mask = (rng.random((48, 40)) > 0.25).astype(np.uint8)
-result = lbm.solve_steady(mask, lbm.SolverConfig(depth_lu=20.0, tolerance=0.0, max_steps=300))
-print(hashlib.sha256(result.velocity.tobytes() + result.flux_per_row.tobytes()).hexdigest())
+config = lbm.SolverConfig(depth_lu=20.0, tolerance=0.0, max_steps=700, extrapolation_depth=3)
+result = lbm.solve_steady(mask, config)
+print(hashlib.sha256(result.velocity.tobytes() + result.flux_per_row.tobytes()
+                     + result.history.tobytes()).hexdigest())
 """
 
 

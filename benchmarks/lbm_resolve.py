@@ -1,0 +1,218 @@
+"""Warm re-solves of the default bed after robots (solid discs) enter its vessels, against cold.
+
+The study's default flow (depth friction, slab depth 7.94 µm = 20 lattice units, f64) is solved
+once from rest and kept (``keep_populations=True``). For each of ``--configs`` robot
+configurations (``--radii`` in µm, centres drawn with a fixed seed among the fluid cells at least
+a radius from every wall, so each disc lies in a vessel) the changed mask is solved
+
+- cold: from rest, the default stopping rule (tolerance 1e-6 on ||du|| / ||u|| and on the mean
+  flux change per 100 steps), plain time stepping (what the solver did before issue 18);
+- warm: from the free flow (``lbm.resolve_steady``), the same rule;
+- cold + RRE and warm + RRE: the same, with ``extrapolation_depth = --depth``;
+- warm + RRE + cut-flux rule: stopped when the mean cut flux has settled to ``--flux-tol``;
+
+and a tight reference (warm + RRE, tolerance 1e-10). Second scenario, the small change of an
+unblocking study: from that converged flow with robots, every robot moves by ``--move`` lattice
+units in a random direction and the same variants re-solve the moved mask (warm from the
+robots' flow). The variants of a configuration run one after the other, so they share the phase
+of a busy host; ratios are per configuration, and their median and range over the
+configurations are printed. Errors are relative to the tight reference of the mask solved: the
+flux (mean over the cuts, the leak rate's numerator) and max |du| / max |u|.
+
+The flux-rule table then compares, at several tolerances t, the cut-flux rule (``stop_rule =
+"cut_flux"``, ``flux_tolerance`` = t) with the default rule at ``tolerance`` = t, on the warm
+re-solves of the first scenario with RRE and with plain stepping: steps and the flux error over
+the configurations, in units of t.
+
+Usage: python benchmarks/lbm_resolve.py [--configs 4] [--radii 1.5 2.25 3.0] [--move 1 2.5]
+       [--depth 16] [--threads 2] [--quick]
+Timings are wall times of whole solves (compile excluded by a warm-up solve), nothing is a test.
+
+Measured 2026-12-16 (2 threads, load 2.2), time against the plain cold solve, median (range) over
+4 configurations (leak rates 0.60-0.82):
+
+    robots enter the free flow: warm 0.89 (0.87-1.02); warm + RRE 0.36 (0.25-0.38), steps 0.28;
+        cold + RRE 0.35; warm + RRE + cut flux 1e-4 0.22 (0.19-0.33), flux error <= 7.1e-5.
+    robots moved by 1 lu: warm 0.72; warm + RRE 0.24; + cut flux 0.21 (0.15-0.30).
+    robots moved by 2.5 lu: warm 0.84; warm + RRE 0.29; + cut flux 0.16 (0.14-0.22), flux
+        error <= 1.4e-4.
+    stopping rules, flux error / t (max over configurations): plain stepping, cut flux 1.07
+        (t = 1e-3) and 0.93 (1e-4) against 5.3 and 5.4 for the default rule at the same t;
+        with RRE 1.5, 0.71, 1.86 (t = 1e-3, 1e-4, 1e-5) against 1.6, 0.83, 3.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+
+def robot_masks(mask: np.ndarray, radii_um, dx_um: float, configs: int, seed: int):
+    """``configs`` masks, each with one solid disc per radius, centred at least a radius from
+    every wall (periodic in y): [(mask, [(j, i, radius_lu), ...]), ...]."""
+    from scipy import ndimage
+
+    ny, nx = mask.shape
+    tiled = np.concatenate([mask, mask, mask])  # distances across the periodic seam
+    distance = ndimage.distance_transform_edt(tiled)[ny:2 * ny]
+    rows, columns = np.mgrid[0:ny, 0:nx]
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(configs):
+        new = mask.copy()
+        discs = []
+        for radius_um in radii_um:
+            radius = radius_um / dx_um
+            candidates = np.argwhere((distance >= radius) & (new != 0))
+            if len(candidates) == 0:
+                raise SystemExit(f"no vessel is wide enough for a disc of {radius_um} µm")
+            j, i = candidates[rng.integers(len(candidates))]
+            dy = (rows - j + ny / 2) % ny - ny / 2
+            new[(columns - i) ** 2 + dy**2 <= radius**2] = 0
+            discs.append((int(j), int(i), round(radius, 2)))
+        out.append((new, discs))
+    return out
+
+
+def moved_mask(mask: np.ndarray, discs, shift_lu: float, rng) -> np.ndarray:
+    """``mask`` with each disc (j, i, radius) moved by ``shift_lu`` in a random direction."""
+    ny, nx = mask.shape
+    rows, columns = np.mgrid[0:ny, 0:nx]
+    out = mask.copy()
+    for j, i, radius in discs:
+        angle = rng.uniform(0.0, 2 * np.pi)
+        dy = (rows - (j + shift_lu * np.sin(angle)) + ny / 2) % ny - ny / 2
+        out[(columns - (i + shift_lu * np.cos(angle))) ** 2 + dy**2 <= radius**2] = 0
+    return out
+
+
+def run_variants(lbm, variants: dict, previous, new_mask, tight, rows: dict) -> None:
+    """Solve ``new_mask`` with each variant (warm ones from ``previous``), print, collect."""
+    scale = np.abs(tight.velocity).max()
+    for name, (warm, config) in variants.items():
+        if warm:
+            result, seconds = timed(lbm.resolve_steady, previous, new_mask, config)
+        else:
+            result, seconds = timed(lbm.solve_steady, new_mask, config)
+        flux_error = abs(result.mean_flux / tight.mean_flux - 1)
+        u_error = np.abs(result.velocity - tight.velocity).max() / scale
+        rows.setdefault(name, []).append((seconds, result.steps, flux_error, u_error))
+        print(f"  {name:<22} {result.steps:6d} steps {seconds:6.2f} s  flux error "
+              f"{flux_error:.1e}  u error {u_error:.1e}  converged {result.converged}")
+
+
+def summarise(rows: dict, title: str) -> None:
+    """Medians and ranges over the configurations, ratios to the plain cold solve."""
+    print(f"\n{title} (median, range over the configurations):")
+    reference = "cold" if "cold" in rows else "cold + RRE"
+    for name, values in rows.items():
+        values = np.array(values)
+        ratio_time = values[:, 0] / np.array(rows[reference])[:, 0]
+        ratio_steps = values[:, 1] / np.array(rows[reference])[:, 1]
+        print(f"  {name:<22} steps {spread(values[:, 1])}, time {spread(values[:, 0])} s; vs "
+              f"{reference}: time {spread(ratio_time)}, steps {spread(ratio_steps)}; flux error "
+              f"{spread(values[:, 2])}")
+    if "cold + RRE" in rows and reference != "cold + RRE":
+        ratio = np.array(rows["warm + RRE"])[:, 0] / np.array(rows["cold + RRE"])[:, 0]
+        print(f"  warm + RRE vs cold + RRE (the warm start alone): time {spread(ratio)}")
+
+
+def timed(solve, *args):
+    started = time.perf_counter()
+    result = solve(*args)
+    return result, time.perf_counter() - started
+
+
+def spread(values) -> str:
+    values = np.asarray(values, dtype=np.float64)
+    return f"{np.median(values):.3g} (range {values.min():.3g}-{values.max():.3g})"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    parser.add_argument("--configs", type=int, default=4, help="robot configurations")
+    parser.add_argument("--radii", type=float, nargs="+", default=[1.5, 2.25, 3.0],
+                        help="disc radii in µm, one disc each per configuration")
+    parser.add_argument("--move", type=float, nargs="*", default=[1.0, 2.5],
+                        help="robot moves (lattice units) of the second scenario")
+    parser.add_argument("--depth", type=int, default=16, help="RRE extrapolation depth")
+    parser.add_argument("--flux-tol", type=float, default=1e-4, help="cut-flux tolerance")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=18)
+    parser.add_argument("--quick", action="store_true",
+                        help="two configurations, no plain cold/warm solves")
+    args = parser.parse_args()
+
+    from taichi_capillary.runtime import init_taichi
+
+    init_taichi("cpu", threads=args.threads)
+    import lbm
+    from taichi_capillary import geometry
+    from taichi_capillary.flow import DEFAULT_DEPTH_UM, um_to_lattice
+
+    bed = geometry.resolve_geometry(None)
+    mask, dx_um = bed.mask, bed.dx_um
+    depth_lu = um_to_lattice(DEFAULT_DEPTH_UM, dx_um)
+    base = lbm.SolverConfig(depth_lu=depth_lu, max_steps=60_000)
+    rre = base.replace(extrapolation_depth=args.depth)
+    flux_rule = rre.replace(stop_rule="cut_flux", flux_tolerance=args.flux_tol)
+    configs = 2 if args.quick else args.configs
+    print(f"default bed {mask.shape[1]}x{mask.shape[0]}, {int(mask.sum())} fluid cells, depth "
+          f"friction h = {depth_lu:.1f} lu, f64, {args.threads} threads; robots of radius "
+          f"{args.radii} µm = {[round(r / dx_um, 2) for r in args.radii]} lu")
+    lbm.solve_steady(mask, base.replace(max_steps=200))  # compile outside the timings
+    free, free_s = timed(lambda: lbm.solve_steady(mask, base, keep_populations=True))
+    print(f"free flow from rest: {free.steps} steps, {free_s:.1f} s, mean flux "
+          f"{free.mean_flux:.6e}")
+
+    variants = {"warm + RRE": (True, rre), "cold + RRE": (False, rre),
+                "warm + RRE + cut flux": (True, flux_rule)}
+    if not args.quick:
+        variants = {"cold": (False, base), "warm": (True, base), **variants}
+    moved_variants = variants
+    entered, moved = {}, {}
+    rule_cases = [(stepping, rule, t) for stepping, tolerances in
+                  (("RRE", (1e-3, 1e-4, 1e-5)), ("plain", (1e-3, 1e-4)))
+                  for t in tolerances for rule in ("cut_flux", "velocity_and_flux")]
+    rule_rows = {case: [] for case in rule_cases}
+    rng = np.random.default_rng(args.seed + 1)
+    for k, (new_mask, discs) in enumerate(robot_masks(mask, args.radii, dx_um, configs,
+                                                      args.seed)):
+        tight = lbm.resolve_steady(free, new_mask, rre.replace(tolerance=1e-10),
+                                   keep_populations=True)
+        print(f"configuration {k}: discs (j, i, r_lu) {discs}; {int(mask.sum() - new_mask.sum())}"
+              f" cells blocked; leak rate Q/Q_free = {tight.mean_flux / free.mean_flux:.4f} "
+              f"(tight: {tight.steps} steps)")
+        run_variants(lbm, variants, free, new_mask, tight, entered)
+        for (stepping, rule, t), found in rule_rows.items():
+            config = (rre if stepping == "RRE" else base).replace(stop_rule=rule,
+                                                                  flux_tolerance=t, tolerance=t)
+            result = lbm.resolve_steady(free, new_mask, config)
+            found.append((result.steps, abs(result.mean_flux / tight.mean_flux - 1) / t))
+        for shift in args.move:
+            shifted = moved_mask(mask, discs, shift, rng)
+            moved_tight = lbm.resolve_steady(tight, shifted, rre.replace(tolerance=1e-10))
+            print(f"  robots moved by {shift} lu ({int((shifted != new_mask).sum())} cells "
+                  f"changed): leak rate changes by "
+                  f"{moved_tight.mean_flux / tight.mean_flux - 1:+.2e}")
+            run_variants(lbm, moved_variants, tight, shifted, moved_tight,
+                         moved.setdefault(shift, {}))
+
+    summarise(entered, f"robots entering the free flow, {configs} configurations")
+    for shift, rows in moved.items():
+        summarise(rows, f"robots moved by {shift} lu from their converged flow")
+    print("\nstopping rules on the warm re-solves of the first scenario: steps and flux error / "
+          "tolerance, median (range)")
+    for (stepping, rule, t), found in rule_rows.items():
+        values = np.array(found, dtype=np.float64)
+        print(f"  {stepping:<5} t = {t:.0e} {rule:<18} steps {spread(values[:, 0])}, error/t "
+              f"{spread(values[:, 1])}")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+
+
+if __name__ == "__main__":
+    main()
