@@ -24,7 +24,7 @@ POISEUILLE_WIDTHS = (3, 4, 7, 12, 20)
 """Channel widths (fluid cells) of the Poiseuille cases."""
 BRINKMAN_WIDTHS = (10, 30, 80)
 """Channel widths of the Brinkman cases."""
-BOUNDS = {"f64": 1e-9, "f32": 1e-4}
+BOUNDS = {"f64": 1e-12, "f32": 2e-5}
 """Maximum relative error of the Poiseuille profile per precision."""
 BRINKMAN_BOUND = 1e-3
 """Maximum relative error of the Brinkman profile."""

@@ -7,18 +7,50 @@ import pytest
 
 from taichi_capillary import lbm_validation
 
+# Bounds owned by the tests, at what the method achieves (measured 2026-12-16): TRT with
+# Lambda = 3/16 and half-way bounce-back is exact for Poiseuille flow, so f64 errors are
+# round-off and the solve's tolerance (8e-16 ... 1.4e-13 for W = 3 ... 20) and f32 errors single
+# precision (9e-8 ... 7.3e-6); the Brinkman profile with depth friction is second-order accurate
+# (6.8e-4, 2.7e-4, 1.5e-4 for W = 10, 30, 80).
+POISEUILLE_BOUNDS = {"f64": 1e-12, "f32": 2e-5}
+BRINKMAN_BOUNDS = {10: 1e-3, 30: 4e-4, 80: 2.5e-4}
+
 
 @pytest.mark.parametrize("width", lbm_validation.POISEUILLE_WIDTHS)
 @pytest.mark.parametrize("precision", ["f64", "f32"])
 def test_trt_poiseuille_matches_half_way_wall_profile(taichi_cpu, width, precision):
     result = lbm_validation.poiseuille_case(width, precision)
-    assert result.error <= lbm_validation.BOUNDS[precision], result
+    assert result.error <= POISEUILLE_BOUNDS[precision], result
 
 
 @pytest.mark.parametrize("width", lbm_validation.BRINKMAN_WIDTHS)
 def test_depth_friction_channel_matches_brinkman_profile(taichi_cpu, width):
     result = lbm_validation.brinkman_case(width)
-    assert result.error <= lbm_validation.BRINKMAN_BOUND, result
+    assert result.error <= BRINKMAN_BOUNDS[width], result
+
+
+def test_slab_depth_in_micrometres_gives_the_brinkman_profile_of_8_nu_over_h_squared(taichi_cpu):
+    """End to end from a depth in µm: h = depth_um / dx_um lattice units and k = 8 nu / h^2,
+    both computed here, not taken from the solver (a wrong coefficient or h instead of h^2
+    fails)."""
+    from taichi_capillary.analytic.channel_flow import brinkman_velocity, cell_centres
+    from taichi_capillary.flow import solve_flow
+    from taichi_capillary.geometry import Geometry
+
+    width, dx_um, depth_um = 10, 0.5, 10.0
+    mask = np.zeros((4, width + 2), dtype=np.uint8)
+    mask[:, 1:1 + width] = 1
+    flow = solve_flow(Geometry(mask, dx_um, "channel"), depth_um=depth_um, tolerance=1e-12,
+                      max_steps=200_000)
+    assert flow.converged
+    depth_lu = depth_um / dx_um
+    assert flow.depth_lu == pytest.approx(depth_lu, rel=1e-12)
+    friction = 8.0 * flow.viscosity_lu / depth_lu**2
+    expected = brinkman_velocity(cell_centres(width), width, flow.force_lu, flow.viscosity_lu,
+                                 friction)
+    measured = -flow.velocity_lattice[:, 1:1 + width, 1].mean(axis=0)
+    error = np.abs(measured - expected).max() / expected.max()
+    assert error <= BRINKMAN_BOUNDS[width], error
 
 
 def test_brinkman_profile_differs_from_poiseuille_so_the_friction_test_is_sharp():
@@ -139,5 +171,5 @@ def test_batched_solve_gives_each_mask_its_own_poiseuille_profile(taichi_cpu):
         expected = poiseuille_velocity(cell_centres(width), width, config.force_lu,
                                        config.viscosity_lu)
         measured = -result.velocity[0, 1:1 + width, 1]
-        assert np.abs(measured - expected).max() / expected.max() < 1e-9
+        assert np.abs(measured - expected).max() / expected.max() < POISEUILLE_BOUNDS["f64"]
         assert np.all(result.velocity[:, 1 + width:] == 0)

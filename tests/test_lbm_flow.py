@@ -7,11 +7,9 @@ import pytest
 
 
 def _resolve_geometry():
-    from taichi_capillary import geometry
+    from taichi_capillary.geometry import resolve_geometry  # a rename must fail, not skip
 
-    if not hasattr(geometry, "resolve_geometry"):
-        pytest.skip("taichi_capillary.geometry.resolve_geometry is not available yet")
-    return geometry.resolve_geometry
+    return resolve_geometry
 
 
 def _channel_geometry(width: int = 6, rows: int = 5):
@@ -31,14 +29,29 @@ def test_default_bed_flux_is_equal_through_every_row(taichi_cpu):
     assert result.error <= lbm_validation.FLUX_BOUND, result
 
 
-def test_default_flow_is_normalised_to_mean_fluid_speed_one(default_flow):
+def test_default_flow_is_the_slab_solve_of_the_lattice_library_normalised_to_mean_speed_one(
+        default_flow):
+    """The composed flow against the lattice library solved here with the settings written out
+    independently (depth 7.94 µm -> h = 7.94 / dx lattice units, nu = 0.2, g = 5e-6): a wrong
+    unit conversion or setting in ``solve_flow`` fails; then the normalisation by the mean
+    fluid speed of that independent field."""
+    import lbm
+
     fluid = default_flow.mask != 0
     assert default_flow.converged
-    assert default_flow.speed[fluid].mean() == pytest.approx(1.0, rel=1e-12)
+    config = lbm.SolverConfig(viscosity_lu=0.2, force_lu=5e-6,
+                              depth_lu=7.94 / float(default_flow.dx_um), tolerance=1e-6)
+    independent = lbm.solve_steady(default_flow.mask.astype(np.uint8), config)
+    scale = np.abs(independent.velocity).max()
+    np.testing.assert_allclose(default_flow.velocity_lattice, independent.velocity,
+                               rtol=0, atol=1e-9 * scale)
+    mean_speed = np.linalg.norm(independent.velocity, axis=-1)[fluid].mean()
+    assert default_flow.mean_speed_lu == pytest.approx(mean_speed, rel=1e-9)
+    np.testing.assert_allclose(default_flow.velocity, independent.velocity / mean_speed,
+                               rtol=0, atol=1e-9 * scale / mean_speed)
     assert np.all(default_flow.velocity[~fluid] == 0)
-    np.testing.assert_allclose(default_flow.velocity * default_flow.mean_speed_lu,
-                               default_flow.velocity_lattice, rtol=1e-12, atol=0)
-    assert default_flow.peak_to_mean == pytest.approx(default_flow.speed.max(), rel=1e-12)
+    assert default_flow.peak_to_mean == pytest.approx(
+        np.linalg.norm(independent.velocity, axis=-1).max() / mean_speed, rel=1e-9)
 
 
 def test_default_flow_runs_downwards_with_link_flux_matching_cell_velocities(default_flow):

@@ -181,8 +181,7 @@ def test_deployment_batches_do_not_change_member_results(taichi_cpu, default_sce
 
 
 def test_ray_and_submitit_give_the_same_members_as_local(tiny_local, tmp_path) -> None:
-    pytest.importorskip("ray")
-    pytest.importorskip("submitit")
+    # ray and submitit come with the test extra (the sweeps extra): missing, this must fail
     ray_out, slurm_out = tmp_path / "ray", tmp_path / "slurm"
     run_shards(_tiny(), ray_out, ExecutorConfig(executor="ray", threads=1), progress=False)
     run_shards(_tiny(), slurm_out, ExecutorConfig(executor="slurm", threads=1,
