@@ -2,33 +2,22 @@
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from training_helpers import metric_rows, small_train_config
 
 from taichi_capillary.config import ConfigError
-from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
 from taichi_capillary.training import TrainConfig, Trainer, read_metrics
 
 
 def _config(**changes) -> TrainConfig:
-    task = ChemotaxisConfig(n_robots=3, decisions_per_episode=4, system={"rbc_count": 4})
-    values = {"population": 2, "episodes": 5, "seed": 3, "checkpoint_every_episodes": 2,
-              "task": task}
-    values.update(changes)
-    return TrainConfig(**values)
+    return small_train_config(**changes)
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    with (path / "metrics.csv").open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:  # wall-clock columns differ between runs
-        row.pop("simulation_s")
-        row.pop("learning_s")
-    return rows
+_rows = metric_rows
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@ observation normalisation carried through checkpoints, the initialisation switch
 
 from __future__ import annotations
 
-import csv
 import subprocess
 import sys
 import textwrap
@@ -12,29 +11,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from training_helpers import metric_rows, small_train_config
 
 from rl import PopulationActorCritic
 from taichi_capillary.config import ConfigError
-from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
 from taichi_capillary.runtime import cuda_available
 from taichi_capillary.training import TrainConfig, Trainer, read_train_state
 
 
 def _config(**changes) -> TrainConfig:
-    task = ChemotaxisConfig(n_robots=3, decisions_per_episode=4, system={"rbc_count": 4})
-    values = {"population": 2, "episodes": 6, "seed": 5, "checkpoint_every_episodes": 2,
-              "task": task}
-    values.update(changes)
-    return TrainConfig(**values)
+    return small_train_config(**{"episodes": 6, "seed": 5, **changes})
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    with (path / "metrics.csv").open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:  # wall-clock columns differ between runs
-        row.pop("simulation_s")
-        row.pop("learning_s")
-    return rows
+_rows = metric_rows
 
 
 def _checkpoint(run: Path, member: int) -> dict:

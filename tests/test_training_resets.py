@@ -4,32 +4,18 @@ a run killed and resumed across resets has the same history."""
 
 from __future__ import annotations
 
-import csv
-from pathlib import Path
-
 import pytest
 import torch
+from training_helpers import metric_rows, small_train_config
 
-from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
 from taichi_capillary.training import TrainConfig, Trainer
 
 
 def _config(reset_every: int, **changes) -> TrainConfig:
-    task = ChemotaxisConfig(n_robots=3, decisions_per_episode=4, system={"rbc_count": 4},
-                            reset_every_episodes=reset_every)
-    values = {"population": 2, "episodes": 5, "seed": 3, "checkpoint_every_episodes": 2,
-              "task": task}
-    values.update(changes)
-    return TrainConfig(**values)
+    return small_train_config({"reset_every_episodes": reset_every}, **changes)
 
 
-def _rows(path: Path) -> list[dict[str, str]]:
-    with (path / "metrics.csv").open(newline="") as handle:
-        rows = list(csv.DictReader(handle))
-    for row in rows:  # wall-clock columns differ between runs
-        row.pop("simulation_s")
-        row.pop("learning_s")
-    return rows
+_rows = metric_rows
 
 
 def test_bootstrap_value_is_the_critic_of_the_observation_before_the_reset(default_scene,
