@@ -103,6 +103,33 @@ def moments(f, force_x, force_y, friction, has_force_x: ti.template(),
 
 
 @ti.func
+def assemble_pairs(f0, pair_sum, pair_difference, shared, t_xx, t_yy, t_xy2, v_x, v_y,
+                   omega_plus, omega_minus, real: ti.template()):
+    """Post-collision populations from the pair sums and differences and the collision terms
+    (see ``collide``): f_q = A + B, f_qbar = A - B per opposite pair, and the rest population."""
+    t_axes = t_xx + t_yy
+    keep_sum = (1 - omega_plus) / 2
+    keep_difference = (1 - omega_minus) / 2
+    axis_weight = weight(1, real)
+    diagonal_weight = weight(5, real)
+    # pairs: (1,3) c = (1,0); (2,4) c = (0,1); (5,7) c = (1,1); (6,8) c = (-1,1)
+    even = ti.Vector([axis_weight * (t_xx + shared), axis_weight * (t_yy + shared),
+                      diagonal_weight * (t_axes + t_xy2 + shared),
+                      diagonal_weight * (t_axes - t_xy2 + shared)])
+    odd_part = ti.Vector([axis_weight * v_x, axis_weight * v_y, diagonal_weight * (v_x + v_y),
+                          diagonal_weight * (v_y - v_x)])
+    a = keep_sum * pair_sum + even
+    b = keep_difference * pair_difference + odd_part
+    out = ti.Vector.zero(real, 9)
+    out[0] = (1 - omega_plus) * f0 + weight(0, real) * shared
+    for p in ti.static(range(4)):
+        q = ti.static(PAIR_DIRECTIONS[p])
+        out[q] = a[p] + b[p]
+        out[ti.static(OPPOSITE[q])] = a[p] - b[p]
+    return out
+
+
+@ti.func
 def collide(f0, pair_sum, pair_difference, delta_rho, rho, ux, uy, total_x, total_y,
             omega_plus, omega_minus, has_x_terms: ti.template(), real: ti.template()):
     """TRT collision with the Guo source on shifted populations, by opposite pairs.
@@ -131,31 +158,13 @@ def collide(f0, pair_sum, pair_difference, delta_rho, rho, ux, uy, total_x, tota
     if ti.static(has_x_terms):
         t_xx += ux * (force_factor * total_x)
         t_xy2 += uy * (force_factor * total_x)
-    t_axes = t_xx + t_yy
     odd = 3 * omega_minus * rho
     v_x = odd * ux
     if ti.static(has_x_terms):
         v_x += 3 * keep_minus * total_x
     v_y = odd * uy + 3 * keep_minus * total_y
-    keep_sum = (1 - omega_plus) / 2
-    keep_difference = (1 - omega_minus) / 2
-    axis_weight = weight(1, real)
-    diagonal_weight = weight(5, real)
-    # pairs: (1,3) c = (1,0); (2,4) c = (0,1); (5,7) c = (1,1); (6,8) c = (-1,1)
-    even = ti.Vector([axis_weight * (t_xx + shared), axis_weight * (t_yy + shared),
-                      diagonal_weight * (t_axes + t_xy2 + shared),
-                      diagonal_weight * (t_axes - t_xy2 + shared)])
-    odd_part = ti.Vector([axis_weight * v_x, axis_weight * v_y, diagonal_weight * (v_x + v_y),
-                          diagonal_weight * (v_y - v_x)])
-    a = keep_sum * pair_sum + even
-    b = keep_difference * pair_difference + odd_part
-    out = ti.Vector.zero(real, 9)
-    out[0] = (1 - omega_plus) * f0 + weight(0, real) * shared
-    for p in ti.static(range(4)):
-        q = ti.static(PAIR_DIRECTIONS[p])
-        out[q] = a[p] + b[p]
-        out[ti.static(OPPOSITE[q])] = a[p] - b[p]
-    return out
+    return assemble_pairs(f0, pair_sum, pair_difference, shared, t_xx, t_yy, t_xy2, v_x, v_y,
+                          omega_plus, omega_minus, real)
 
 
 @ti.func
@@ -195,27 +204,10 @@ def collide_along_y(f0, pair_sum, pair_difference, delta_rho, rho, ux, uy, c,
     t_xx = even_rho * ux * ux
     t_yy = uy * (even_rho * uy + c[5])
     t_xy2 = ux * (2 * even_rho * uy + c[5])  # 2 T_xy
-    t_axes = t_xx + t_yy
     v_x = odd_rho * ux
     v_y = odd_rho * uy + c[7]
-    keep_sum = (1 - omega_plus) / 2
-    keep_difference = (1 - omega_minus) / 2
-    axis_weight = weight(1, real)
-    diagonal_weight = weight(5, real)
-    even = ti.Vector([axis_weight * (t_xx + shared), axis_weight * (t_yy + shared),
-                      diagonal_weight * (t_axes + t_xy2 + shared),
-                      diagonal_weight * (t_axes - t_xy2 + shared)])
-    odd_part = ti.Vector([axis_weight * v_x, axis_weight * v_y, diagonal_weight * (v_x + v_y),
-                          diagonal_weight * (v_y - v_x)])
-    a = keep_sum * pair_sum + even
-    b = keep_difference * pair_difference + odd_part
-    out = ti.Vector.zero(real, 9)
-    out[0] = (1 - omega_plus) * f0 + weight(0, real) * shared
-    for p in ti.static(range(4)):
-        q = ti.static(PAIR_DIRECTIONS[p])
-        out[q] = a[p] + b[p]
-        out[ti.static(OPPOSITE[q])] = a[p] - b[p]
-    return out
+    return assemble_pairs(f0, pair_sum, pair_difference, shared, t_xx, t_yy, t_xy2, v_x, v_y,
+                          omega_plus, omega_minus, real)
 
 
 @ti.func
