@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -45,12 +46,10 @@ from scipy.sparse.csgraph import connected_components
 from tqdm import tqdm
 
 from taichi_capillary.config import ConfigError, from_mapping, require, to_dict
-from taichi_capillary.geometry import Geometry
+from taichi_capillary.geometry import DEFAULT_SOURCE_UM, Geometry
+from taichi_capillary.grid import Grid, OnGrid, minimum_image_along
 from taichi_capillary.io import atomic_h5
 from taichi_capillary.sampling import bilinear_periodic_y_numpy
-
-DEFAULT_SOURCE_UM: tuple[float, float] = (119.0, 175.0)
-"""The paper's training source (SPEC §6)."""
 
 FIELD_FORMAT = "taichi_capillary.field/1"
 """Value of the ``format`` attribute of field files."""
@@ -109,7 +108,7 @@ class FieldConfig:
 
 
 @dataclass(frozen=True, eq=False)
-class ChemicalField:
+class ChemicalField(OnGrid):
     """A computed chemical field on the fine grid (arrays [j, i], row 0 at the bottom)."""
 
     distance_um: np.ndarray
@@ -147,25 +146,10 @@ class ChemicalField:
                 f"expected {(len(self.sources_um), *shape)}"
             )
 
-    @property
-    def ny(self) -> int:
-        """Fine rows."""
-        return int(self.mask.shape[0])
-
-    @property
-    def nx(self) -> int:
-        """Fine columns."""
-        return int(self.mask.shape[1])
-
-    @property
-    def width_um(self) -> float:
-        """Domain width in µm."""
-        return self.nx * self.dx_um
-
-    @property
-    def height_um(self) -> float:
-        """Domain height (y period) in µm."""
-        return self.ny * self.dx_um
+    @cached_property
+    def grid(self) -> Grid:
+        """The fine lattice (``mask.shape == grid.shape``), walls in x, periodic in y."""
+        return Grid.of_shape(self.mask.shape, self.dx_um, periodic_x=False, periodic_y=True)
 
     def sample(self, x_um: np.ndarray | float, y_um: np.ndarray | float) -> np.ndarray:
         """Bilinear f at positions (µm), periodic in y (NumPy twin of the particle engine's)."""
@@ -245,11 +229,10 @@ def _nearest_cell(
     rows, cols = np.nonzero(candidates)
     if rows.size == 0:
         return math.nan, math.nan, math.inf
-    centre_x = (cols + 0.5) * geometry.dx_um
-    centre_y = (rows + 0.5) * geometry.dx_um
+    centre_x, centre_y = geometry.cell_centre_um(cols, rows)
     delta_y = centre_y - y_um
     if periodic_y and 0.0 <= y_um < geometry.height_um:
-        delta_y = delta_y - geometry.height_um * np.round(delta_y / geometry.height_um)
+        delta_y = minimum_image_along(delta_y, geometry.height_um)
     distance = np.hypot(centre_x - x_um, delta_y)
     best = int(np.argmin(distance))
     return float(centre_x[best]), float(centre_y[best]), float(distance[best])
@@ -312,9 +295,9 @@ def wall_clearance_um(geometry: Geometry, source_um: tuple[float, float],
     if rows.size:
         gap_x = np.maximum.reduce([cols * geometry.dx_um - x_um,
                                    np.zeros(cols.size), x_um - (cols + 1) * geometry.dx_um])
-        centre_y = (rows + 0.5) * geometry.dx_um - y_um
+        centre_y = geometry.cell_centre_um(cols, rows)[1] - y_um
         if periodic_y:
-            centre_y = centre_y - geometry.height_um * np.round(centre_y / geometry.height_um)
+            centre_y = minimum_image_along(centre_y, geometry.height_um)
         gap_y = np.maximum(np.abs(centre_y) - 0.5 * geometry.dx_um, 0.0)
         clearance = min(clearance, float(np.hypot(gap_x, gap_y).min()))
     return float(clearance)
@@ -343,14 +326,12 @@ def geodesic_distance_um(
     Returns:
         float64 [ny, nx] distances (not floored); inf in walls and unreachable fluid.
     """
-    ny, nx = fine_mask.shape
+    grid = Grid.of_shape(fine_mask.shape, dx_um, periodic_y=periodic_y)
     radius_um = max(start_radius_um, dx_um)
-    x = (np.arange(nx) + 0.5) * dx_um - source_um[0]
-    y = (np.arange(ny) + 0.5) * dx_um - source_um[1]
-    if periodic_y:
-        height_um = ny * dx_um
-        y = y - height_um * np.round(y / height_um)
-    euclidean = np.hypot(x[None, :], y[:, None])
+    centre_x, centre_y = grid.cell_centres_um()
+    delta = grid.minimum_image_um(np.stack([centre_x - source_um[0], centre_y - source_um[1]],
+                                           axis=-1))
+    euclidean = np.hypot(delta[..., 0], delta[..., 1])
     phi = euclidean - radius_um
     walls = fine_mask == 0
     solution = skfmm.distance(np.ma.MaskedArray(phi, mask=walls), dx=dx_um, order=2,

@@ -14,11 +14,13 @@ import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from taichi_capillary.config import require, to_dict
+from taichi_capillary.grid import Grid, OnGrid
 
 DEFAULT_DEPTH_UM = 7.94
 """Depth of the paper's slab (20 lattice units at 200/504 µm per pixel)."""
@@ -87,7 +89,7 @@ class FlowConfig:
 
 
 @dataclass(frozen=True)
-class FlowField:
+class FlowField(OnGrid):
     """A steady flow on a geometry's lattice."""
 
     mask: np.ndarray
@@ -127,13 +129,10 @@ class FlowField:
         """Normalised speed |u| [j, i]."""
         return np.hypot(self.velocity[..., 0], self.velocity[..., 1])
 
-    @property
-    def ny(self) -> int:
-        return int(self.mask.shape[0])
-
-    @property
-    def nx(self) -> int:
-        return int(self.mask.shape[1])
+    @cached_property
+    def grid(self) -> Grid:
+        """The lattice (``mask.shape == grid.shape``), walls in x, periodic in y."""
+        return Grid.of_shape(self.mask.shape, self.dx_um, periodic_x=False, periodic_y=True)
 
 
 def flow_from_lattice(result: Any, dx_um: float, solver_config: Any,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import subprocess
@@ -17,8 +18,12 @@ import numpy as np
 from taichi_capillary import __version__
 
 
+@functools.lru_cache(maxsize=1)
 def code_version() -> str:
-    """Package version plus the git commit (and ``-dirty``) when run from a checkout."""
+    """Package version plus the git commit (and ``-dirty``) when run from a checkout.
+
+    Read once per process (the code a process runs is the code it loaded at its start), so
+    writing many outputs does not start two git processes each."""
     root = Path(__file__).resolve().parent.parent
     try:
         commit = subprocess.run(

@@ -16,31 +16,30 @@ On the Pe = 1 lines in the (radius, speed) plane: ``n_t(a) = D_t / σ²`` and ``
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Literal
 
 import numpy as np
 
 from taichi_capillary.config import require
+from taichi_capillary.physics import (  # noqa: F401  (re-exported: the Péclet API names them)
+    BODY_TEMPERATURE_K,
+    BOLTZMANN_J_PER_K,
+    GLUCOSE_DIFFUSIVITY_M2_S,
+    MEDIA_PA_S,
+    PLASMA_VISCOSITY_PA_S,
+    WATER_VISCOSITY_PA_S,
+    positive_finite,
+    rotational_diffusion_per_s,
+    thermal_energy_j,
+    translational_diffusion_um2_s,
+)
 
-BOLTZMANN_J_PER_K = 1.380649e-23
-"""Boltzmann constant k_B (exact, SI 2019)."""
-BODY_TEMPERATURE_K = 310.15
-"""37 °C (SPEC §1)."""
-WATER_VISCOSITY_PA_S = 0.89e-3
-"""Water as used in the paper (SPEC §1)."""
-PLASMA_VISCOSITY_PA_S = 1.2e-3
-"""Blood plasma (SPEC §1 option)."""
-GLUCOSE_DIFFUSIVITY_M2_S = 7.7e-10
-"""Glucose-like chemical diffusivity used for the chemical Péclet number."""
-
-MEDIA_PA_S: dict[str, float] = {"water": WATER_VISCOSITY_PA_S, "plasma": PLASMA_VISCOSITY_PA_S}
-"""The media the ``capillary peclet`` table reports."""
-
-_UM = 1e-6
 _UM2 = 1e-12
+PecletKind = Literal["translational", "rotational"]
+"""Which robot Péclet number: swimming against translational or rotational diffusion."""
 
 
 @dataclass(frozen=True)
@@ -63,68 +62,28 @@ class PecletConfig:
                 f"{self.flow_fraction_of_swim_speed}")
 
 
-def thermal_energy_j(temperature_k: float = BODY_TEMPERATURE_K) -> float:
-    """kT = k_B·T in joules (4.282e-21 J at 310.15 K)."""
-    return BOLTZMANN_J_PER_K * temperature_k
-
-
-def _positive(name: str, value: np.ndarray | float) -> np.ndarray:
-    array = np.asarray(value, dtype=np.float64)
-    if np.any(~np.isfinite(array)) or np.any(array <= 0):
-        raise ValueError(f"{name} must be positive and finite, got {value}")
-    return array
-
-
-def translational_diffusion_um2_s(
-    radius_um: np.ndarray | float,
-    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
-    temperature_k: float = BODY_TEMPERATURE_K,
-) -> np.ndarray | float:
-    """D_t = kT / (6π μ a) in µm²/s (0.170 µm²/s for a = 1.5 µm in water at 37 °C)."""
-    radius = _positive("radius_um", radius_um) * _UM
-    _positive("viscosity_pa_s", viscosity_pa_s)
-    value = thermal_energy_j(temperature_k) / (6 * math.pi * viscosity_pa_s * radius) / _UM2
-    return value if np.ndim(radius_um) else float(value)
-
-
-def rotational_diffusion_per_s(
-    radius_um: np.ndarray | float,
-    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
-    temperature_k: float = BODY_TEMPERATURE_K,
-) -> np.ndarray | float:
-    """D_r = kT / (8π μ a³) in rad²/s (0.057 1/s for a = 1.5 µm in water at 37 °C)."""
-    radius = _positive("radius_um", radius_um) * _UM
-    _positive("viscosity_pa_s", viscosity_pa_s)
-    value = thermal_energy_j(temperature_k) / (8 * math.pi * viscosity_pa_s * radius ** 3)
-    return value if np.ndim(radius_um) else float(value)
-
-
-def translational_peclet(
+def robot_peclet(
+    kind: PecletKind,
     radius_um: np.ndarray | float,
     speed_bl_per_s: np.ndarray | float,
     viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
     temperature_k: float = BODY_TEMPERATURE_K,
 ) -> np.ndarray | float:
-    """Pe_t = v·2a / D_t with v = n·2a (n in body lengths per second)."""
-    body_um = 2 * np.asarray(radius_um, dtype=np.float64)
-    speed_um_s = np.asarray(speed_bl_per_s, dtype=np.float64) * body_um
-    value = speed_um_s * body_um / translational_diffusion_um2_s(radius_um, viscosity_pa_s,
-                                                                 temperature_k)
+    """Pe_t = v·2a / D_t or Pe_r = v / (2a·D_r) with v = n·2a (n in body lengths per second).
+
+    Both are the speed over the speed at which Pe = 1: Pe_t = n / (D_t / (2a)²), Pe_r = n / D_r.
+    """
+    value = (np.asarray(speed_bl_per_s, dtype=np.float64)
+             / peclet_boundary_speeds(radius_um, kind, viscosity_pa_s, temperature_k))
     return value if np.ndim(value) else float(value)
 
 
-def rotational_peclet(
-    radius_um: np.ndarray | float,
-    speed_bl_per_s: np.ndarray | float,
-    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
-    temperature_k: float = BODY_TEMPERATURE_K,
-) -> np.ndarray | float:
-    """Pe_r = v / (2a·D_r) with v = n·2a, i.e. n / D_r."""
-    body_um = 2 * np.asarray(radius_um, dtype=np.float64)
-    speed_um_s = np.asarray(speed_bl_per_s, dtype=np.float64) * body_um
-    value = speed_um_s / (body_um * rotational_diffusion_per_s(radius_um, viscosity_pa_s,
-                                                               temperature_k))
-    return value if np.ndim(value) else float(value)
+translational_peclet = partial(robot_peclet, "translational")
+translational_peclet.__doc__ = """Pe_t = v·2a / D_t: ``translational_peclet(radius_um,
+speed_bl_per_s, viscosity_pa_s=water, temperature_k=310.15)`` (see ``robot_peclet``)."""
+rotational_peclet = partial(robot_peclet, "rotational")
+rotational_peclet.__doc__ = """Pe_r = v / (2a·D_r) = n / D_r: ``rotational_peclet(radius_um,
+speed_bl_per_s, viscosity_pa_s=water, temperature_k=310.15)`` (see ``robot_peclet``)."""
 
 
 def chemical_peclet(
@@ -133,15 +92,15 @@ def chemical_peclet(
     diffusivity_m2_s: float = GLUCOSE_DIFFUSIVITY_M2_S,
 ) -> np.ndarray | float:
     """Pe_c = u·L / D (u in µm/s, L in µm, D in m²/s)."""
-    _positive("diffusivity_m2_s", diffusivity_m2_s)
+    positive_finite("diffusivity_m2_s", diffusivity_m2_s)
     value = (np.asarray(speed_um_s, dtype=np.float64) * np.asarray(length_um, dtype=np.float64)
              * _UM2 / diffusivity_m2_s)
     return value if np.ndim(value) else float(value)
 
 
 def peclet_boundary_speeds(
-    radii_um: Sequence[float] | np.ndarray,
-    kind: Literal["translational", "rotational"],
+    radii_um: Sequence[float] | np.ndarray | float,
+    kind: PecletKind,
     viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
     temperature_k: float = BODY_TEMPERATURE_K,
 ) -> np.ndarray:
@@ -149,7 +108,7 @@ def peclet_boundary_speeds(
 
     Translational: n = D_t / (2a)²; rotational: n = D_r. Above these speeds swimming dominates.
     """
-    radii = _positive("radii_um", radii_um)
+    radii = positive_finite("radii_um", radii_um)
     if kind == "translational":
         return np.asarray(translational_diffusion_um2_s(radii, viscosity_pa_s, temperature_k)
                           / (2 * radii) ** 2)

@@ -23,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from taichi_capillary.config import ConfigError, require, to_dict
+from taichi_capillary.flow import DEFAULT_DEPTH_UM
+from taichi_capillary.geometry import DEFAULT_SOURCE_UM
 
 
 @dataclass(frozen=True)
@@ -33,9 +35,9 @@ class SceneConfig:
     """"default" for the built-in bed, or the path of a binarised image."""
     flow: str | None = None
     """Path of a ``flow.h5`` from ``capillary lbm solve``; None solves it (cached)."""
-    depth_um: float | None = 7.94
+    depth_um: float | None = DEFAULT_DEPTH_UM
     """Slab depth for the LB depth-friction term when the flow is solved here; None = pure 2-D."""
-    sources_um: tuple[tuple[float, float], ...] = ((119.0, 175.0),)
+    sources_um: tuple[tuple[float, float], ...] = (DEFAULT_SOURCE_UM,)
     """Chemical sources (x, y) in µm: the field is computed for them and deployments measure
     robot distances to the nearest of them (the only place the sources are configured)."""
     upscale: int = 4

@@ -2,7 +2,7 @@
 
 Member k of a population of P has its own networks, optimiser state, seed and environment(s);
 all members advance in one batched engine and one batched PPO update per episode. A run is a
-folder:
+folder (``taichi_capillary.runs.RunFolder``):
 
     config.json           resolved configuration, member seeds, code and package versions
     metrics.csv           one row per (episode, member): reward, entropy, KL, clip fraction, ...
@@ -42,8 +42,10 @@ from rl import (
 from rl.sampling import ACTION_STREAM, SHUFFLE_STREAM, derive_seed, member_generators
 from taichi_capillary.config import ConfigError, from_mapping, require, to_dict
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
+from taichi_capillary.envs.factory import make_engine
 from taichi_capillary.geometry import mask_digest
-from taichi_capillary.io import atomic_path, code_version, write_json
+from taichi_capillary.io import atomic_path, code_version
+from taichi_capillary.runs import RunFolder
 from taichi_capillary.scene import Scene, SceneConfig, describe
 
 METRIC_FIELDS = (
@@ -168,15 +170,6 @@ class TrainConfig:
                                    members=(dataclasses.replace(m, flow_scale=task.flow_scale),))
 
 
-def make_engine(scene: Scene, task: ChemotaxisConfig, n_envs: int, device: str) -> Any:
-    """The particle engine for ``n_envs`` chemotaxis environments in ``scene``."""
-    from taichi_capillary.particles import ParticleEngine, SystemConfig
-
-    system = from_mapping(SystemConfig, dict(task.system), n_robots=task.n_robots)
-    return ParticleEngine(system, scene.geometry, scene.flow, scene.field, n_envs=n_envs,
-                          device=device)
-
-
 def _versions() -> dict[str, str]:
     import taichi
 
@@ -190,7 +183,8 @@ class Trainer:
 
     def __init__(self, config: TrainConfig, out: str | Path, scene: Scene, device: str = "cpu"):
         self.config = config
-        self.out = Path(out)
+        self.folder = RunFolder(Path(out))
+        self.out = self.folder.path
         self.scene = scene
         self.device = device
         population, per_member = config.population, config.envs_per_member
@@ -231,11 +225,11 @@ class Trainer:
     # -- run folder -------------------------------------------------------------------------
     @property
     def state_path(self) -> Path:
-        return self.out / "state" / "train_state.pt"
+        return self.folder.state_path
 
     @property
     def metrics_path(self) -> Path:
-        return self.out / "metrics.csv"
+        return self.folder.metrics_path
 
     def run_record(self) -> dict[str, Any]:
         return {"config": to_dict(self.config), "member_seeds": self.seeds,
@@ -245,9 +239,9 @@ class Trainer:
 
     def prepare(self) -> None:
         """Create the folder, or check it belongs to this configuration and load its state."""
-        config_path = self.out / "config.json"
-        if config_path.exists():
-            saved = json.loads(config_path.read_text())
+        config_path = self.folder.config_path
+        saved = self.folder.read_config()
+        if saved is not None:
             if saved.get("config") != json.loads(json.dumps(to_dict(self.config))):
                 raise ConfigError(
                     f"{self.out} holds a run with a different configuration; use another --out "
@@ -256,8 +250,7 @@ class Trainer:
                 self._load_state()
                 return
         else:
-            self.out.mkdir(parents=True, exist_ok=True)
-            write_json(config_path, self.run_record())
+            self.folder.write_json(RunFolder.CONFIG, self.run_record())
         self.observation, _ = self.env.reset()
         self._truncate_metrics(0)
 
@@ -318,7 +311,7 @@ class Trainer:
                 self._best_episode[member] = episode
                 self._write_member(member, float(self.best[member]))
             else:
-                (self.out / "checkpoints" / f"member_{member:03d}.pt").unlink(missing_ok=True)
+                self.folder.member_checkpoint(member).unlink(missing_ok=True)
 
     def _snapshot_member(self, member: int) -> None:
         """Keep member ``member``'s current parameters (and observation statistics) as its
@@ -338,8 +331,7 @@ class Trainer:
                 "eps": self.normaliser.eps}
 
     def _write_member(self, member: int, reward: float) -> None:
-        path = self.out / "checkpoints" / f"member_{member:03d}.pt"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = self.folder.member_checkpoint(member)
         payload = {"state_dict": {k: v.cpu() for k, v in self.best_states[member].items()},
                    "member": member, "seed": self.seeds[member],
                    "episode": self._best_episode[member], "reward": reward,
@@ -446,8 +438,7 @@ class Trainer:
                     on_episode(self.episode)
         bar.close()
         if self.episode >= config.episodes:
-            with atomic_path(self.out / "COMPLETE") as tmp:
-                tmp.write_text(f"{self.episode} episodes\n")
+            self.folder.mark_complete(f"{self.episode} episodes")
         return self.out
 
     def _rows(self, result: dict[str, torch.Tensor]) -> list[dict[str, Any]]:
@@ -488,7 +479,7 @@ def read_train_state(path: str | Path, device: str | torch.device) -> dict[str, 
 
 def read_metrics(run: str | Path) -> dict[str, np.ndarray]:
     """metrics.csv as arrays [episode, member] per column."""
-    with (Path(run) / "metrics.csv").open(newline="") as handle:
+    with RunFolder(Path(run)).metrics_path.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     if not rows:
         return {}

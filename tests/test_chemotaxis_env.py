@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
-from taichi_capillary.training import make_engine
+from taichi_capillary.envs.factory import make_engine
 
 QUIET = {"rbc_count": 0}
 

@@ -79,13 +79,14 @@ def test_diffusion_coefficients_estimated_from_trajectories_match_stokes_einstei
     # D_r = -ln<cos dtheta> / t; standard error by the delta method from the env means
     mean_cos, se_cos = _estimate_with_standard_error(cosine.mean(axis=1))
     estimates = {"D_r robots": (-np.log(mean_cos) / t, se_cos / (mean_cos * t),
-                                brownian.rotational_diffusion_per_s(0.5, temperature, viscosity))}
+                                brownian.rotational_diffusion_per_s(0.5, viscosity_pa_s=viscosity,
+                                                                    temperature_k=temperature))}
     for name, part, radius in (("D_t robots", slice(0, 150), 0.5),
                                ("D_t RBCs", slice(150, 200), 1.5)):
         msd, se_msd = _estimate_with_standard_error(squared[:, part].mean(axis=1))
         estimates[name] = (msd / (4 * t), se_msd / (4 * t),
-                           brownian.translational_diffusion_um2_per_s(radius, temperature,
-                                                                       viscosity))
+                           brownian.translational_diffusion_um2_per_s(
+                               radius, viscosity_pa_s=viscosity, temperature_k=temperature))
     for name, (estimate, standard_error, expected) in estimates.items():
         # the band must be narrow enough to catch a 3 % error (e.g. 300 K for 310.15 K) ...
         assert 3 * standard_error < 0.02 * expected, (name, standard_error / expected)

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from taichi_capillary.envs.chemotaxis import ACTION_NAMES
+from taichi_capillary.runs import RunFolder
 
 MEMBER_FIELDS: dict[str, str] = {
     "source": "the input folder (training run or sweep) the member was read from",
@@ -139,7 +140,7 @@ def _record(source: Path, path: Path, payload: dict[str, Any], shard: int,
 
 
 def _checkpoints(run: Path) -> list[Path]:
-    return sorted((run / "checkpoints").glob("member_*.pt"))
+    return RunFolder(run).checkpoints()
 
 
 def _read_run(source: Path, grid: np.ndarray) -> tuple[list[np.ndarray], list[dict[str, Any]]]:

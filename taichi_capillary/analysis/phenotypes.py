@@ -71,9 +71,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from taichi_capillary.config import require
-from taichi_capillary.envs.chemotaxis import ACTION_NAMES
+from taichi_capillary.envs.chemotaxis import Action
 
-TRANSLATE, ROTATE_CCW, ROTATE_CW, IDLE = range(len(ACTION_NAMES))
+TRANSLATE, ROTATE_CCW, ROTATE_CW, IDLE = sorted(Action)  # columns of a descriptor
 REGIONS = ("LN", "SN", "SP", "LP")
 """The grid regions of the phenotype rules: large negative, small negative, small positive,
 large positive observation."""

@@ -1,7 +1,9 @@
 """Closed forms for overdamped (active) Brownian motion in 2-D (SPEC sections 1 and 5).
 
 Friction of a sphere of radius a: gamma_t = 6 pi mu a, gamma_r = 8 pi mu a^3; D = kT / gamma.
-Units: radius in µm, viscosity in Pa s, temperature in K; D_t in µm^2/s, D_r in 1/s.
+Units: radius in µm, viscosity in Pa s, temperature in K; D_t in µm^2/s, D_r in 1/s. The
+coefficients themselves live in ``taichi_capillary.physics``; the Péclet numbers in
+``taichi_capillary.peclet``.
 """
 
 from __future__ import annotations
@@ -10,27 +12,17 @@ import math
 
 import numpy as np
 
-BOLTZMANN_J_PER_K = 1.380649e-23
-BODY_TEMPERATURE_K = 310.15
-WATER_VISCOSITY_PA_S = 0.89e-3
+from taichi_capillary.physics import (  # noqa: F401  (re-exported: closed forms in one place)
+    BODY_TEMPERATURE_K,
+    BOLTZMANN_J_PER_K,
+    WATER_VISCOSITY_PA_S,
+    rotational_diffusion_per_s,
+    translational_diffusion_um2_s,
+)
 
-
-def translational_diffusion_um2_per_s(
-    radius_um: float, temperature_k: float = BODY_TEMPERATURE_K,
-    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
-) -> float:
-    """D_t = kT / (6 pi mu a) in µm^2/s."""
-    kt = BOLTZMANN_J_PER_K * temperature_k
-    return kt / (6.0 * math.pi * viscosity_pa_s * radius_um * 1e-6) * 1e12
-
-
-def rotational_diffusion_per_s(
-    radius_um: float, temperature_k: float = BODY_TEMPERATURE_K,
-    viscosity_pa_s: float = WATER_VISCOSITY_PA_S,
-) -> float:
-    """D_r = kT / (8 pi mu a^3) in 1/s."""
-    kt = BOLTZMANN_J_PER_K * temperature_k
-    return kt / (8.0 * math.pi * viscosity_pa_s * (radius_um * 1e-6) ** 3)
+# D_t and D_r come from the one physics module (arguments: radius, viscosity, temperature).
+translational_diffusion_um2_per_s = translational_diffusion_um2_s
+"""D_t = kT / (6π μ a) in µm²/s: :func:`taichi_capillary.physics.translational_diffusion_um2_s`."""
 
 
 def free_msd_um2(time_s, diffusion_um2_per_s: float):
@@ -65,15 +57,3 @@ def active_brownian_msd_discrete_um2(n_steps, dt_s: float, diffusion_um2_per_s: 
     q = math.exp(-rotational_diffusion * dt_s)
     s = n * (1 + q) / (1 - q) - 2 * q * (1 - q ** n) / (1 - q) ** 2
     return 4.0 * diffusion_um2_per_s * n * dt_s + speed_um_per_s ** 2 * dt_s ** 2 * s
-
-
-def translational_peclet(radius_um: float, speed_um_per_s: float,
-                         diffusion_um2_per_s: float) -> float:
-    """Pe_t = v 2a / D_t."""
-    return speed_um_per_s * 2.0 * radius_um / diffusion_um2_per_s
-
-
-def rotational_peclet(radius_um: float, speed_um_per_s: float,
-                      rotational_diffusion: float) -> float:
-    """Pe_r = v / (2a D_r)."""
-    return speed_um_per_s / (2.0 * radius_um * rotational_diffusion)

@@ -8,20 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from taichi_capillary.commands._common import formatter
-
-
-def parse_source(text: str) -> tuple[float, float]:
-    """Parse 'X_UM,Y_UM' into a pair of floats."""
-    parts = text.replace(" ", "").split(",")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        return float(parts[0]), float(parts[1])
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--source expects X_UM,Y_UM (two numbers in µm, e.g. 119,175), not {text!r}"
-        ) from None
+from taichi_capillary.commands._common import formatter, source_position_um
 
 
 def register(subparsers) -> None:
@@ -46,10 +33,11 @@ def register(subparsers) -> None:
                         help="take the mask and dx_um from this flow.h5 instead of --geometry")
     parser.add_argument("--width-um", type=float, default=None,
                         help="domain width in µm for an image geometry (default bed: 200)")
-    parser.add_argument("--source", type=parse_source, action="append", default=None,
+    parser.add_argument("--source", type=source_position_um, action="append", default=None,
                         metavar="X_UM,Y_UM",
                         help="source position in µm (origin bottom-left, y up); repeat for "
-                             "several sources; without --source: 119,175")
+                             "several sources; without --source: the paper's training "
+                             "source (geometry.DEFAULT_SOURCE_UM, 119,175)")
     parser.add_argument("--upscale", type=int, default=4,
                         help="integer refinement of the mask before fast marching")
     parser.add_argument("--combine", choices=["sum", "nearest"], default="sum",
@@ -97,7 +85,8 @@ def _geometry(args: argparse.Namespace):
 
 
 def run_field(args: argparse.Namespace) -> int:
-    from taichi_capillary.field import DEFAULT_SOURCE_UM, FieldConfig, compute_field, save_field
+    from taichi_capillary.field import FieldConfig, compute_field, save_field
+    from taichi_capillary.geometry import DEFAULT_SOURCE_UM
 
     config = FieldConfig(sources_um=tuple(args.source or [DEFAULT_SOURCE_UM]),
                          upscale=args.upscale, combine=args.combine,

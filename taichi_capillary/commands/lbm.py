@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from taichi_capillary.commands._common import add_arch_argument, add_group, formatter
+from taichi_capillary.flow import DEFAULT_DEPTH_UM
 
 
 def _depth(text: str) -> float | None:
@@ -40,7 +41,7 @@ def register(subparsers) -> None:
                         help="'default' (built-in bed) or a binarised image (light = fluid)")
     parser.add_argument("--width-um", type=float, default=None,
                         help="domain width in µm for an image geometry (default bed: 200)")
-    parser.add_argument("--depth-um", type=_depth, default=7.94,
+    parser.add_argument("--depth-um", type=_depth, default=DEFAULT_DEPTH_UM,
                         help="slab depth for the depth friction -(8 rho nu/h^2) u, or 'none' "
                              "for pure 2-D flow")
     parser.add_argument("--precision", choices=["f32", "f64"], default="f64",

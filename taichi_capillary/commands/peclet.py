@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from taichi_capillary.commands._common import formatter
+from taichi_capillary.physics import BODY_TEMPERATURE_K, GLUCOSE_DIFFUSIVITY_M2_S
 
 
 def _numbers(values: list[str], name: str) -> list[float]:
@@ -45,12 +46,13 @@ def register(subparsers) -> None:
                         help="robot radii a in µm (several values or a comma list)")
     parser.add_argument("--speed-bl", nargs="+", required=True,
                         help="swim speeds n in body lengths (2a) per second")
-    parser.add_argument("--temperature-k", type=float, default=310.15, help="temperature in K")
+    parser.add_argument("--temperature-k", type=float, default=BODY_TEMPERATURE_K,
+                        help="temperature in K")
     parser.add_argument("--flow", type=Path, default=None,
                         help="flow.h5 for the chemical Péclet number of the flow")
     parser.add_argument("--flow-fraction", type=float, default=0.1,
                         help="mean flow speed as a fraction of the swim speed (SPEC default)")
-    parser.add_argument("--diffusivity-m2-s", type=float, default=7.7e-10,
+    parser.add_argument("--diffusivity-m2-s", type=float, default=GLUCOSE_DIFFUSIVITY_M2_S,
                         help="diffusivity of the chemical in m²/s")
     parser.set_defaults(func=run_peclet)
 

@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 from taichi_capillary.commands._common import add_arch_argument, formatter
+from taichi_capillary.physics import BODY_TEMPERATURE_K, WATER_VISCOSITY_PA_S
 
 POLICIES = ("idle", "translate", "rotate", "random")
 
@@ -54,8 +55,10 @@ def register(subparsers) -> None:
     parser.add_argument("--record-every-s", type=float, default=0.1,
                         help="interval between recorded frames in s")
     parser.add_argument("--dt-s", type=float, default=0.002, help="time step in s")
-    parser.add_argument("--temperature-k", type=float, default=310.15, help="temperature in K")
-    parser.add_argument("--viscosity-pa-s", type=float, default=0.89e-3, help="viscosity, Pa s")
+    parser.add_argument("--temperature-k", type=float, default=BODY_TEMPERATURE_K,
+                        help="temperature in K")
+    parser.add_argument("--viscosity-pa-s", type=float, default=WATER_VISCOSITY_PA_S,
+                        help="viscosity, Pa s")
     parser.add_argument("--envs", type=int, default=1,
                         help="independent environments (each with its own seed derived from "
                              "--seed)")
@@ -94,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     from taichi_capillary.config import from_mapping, to_dict
     from taichi_capillary.envs.chemotaxis import env_seeds
+    from taichi_capillary.grid import minimum_image_along
     from taichi_capillary.io import atomic_h5, to_json
     from taichi_capillary.particles import COUNTER_NAMES, ParticleEngine, SystemConfig
     from taichi_capillary.runtime import init_taichi, torch_device
@@ -136,9 +140,11 @@ def run(args: argparse.Namespace) -> int:
                              "give --flow none, or a geometry")
     arch = init_taichi(args.arch, threads=args.threads)
     if args.flow == "auto" and geometry is not None:
+        from taichi_capillary.flow import DEFAULT_DEPTH_UM
         from taichi_capillary.scene import cached_flow
 
-        flow = cached_flow(geometry, depth_um=7.94, arch=arch, progress=not args.no_progress)
+        flow = cached_flow(geometry, depth_um=DEFAULT_DEPTH_UM, arch=arch,
+                           progress=not args.no_progress)
     engine = ParticleEngine(config, geometry, flow, None, args.envs, device=torch_device())
     # independent environments: each gets its own seed derived from --seed (SPEC section 5),
     # the same derivation as training
@@ -177,7 +183,7 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     if box is not None:  # undo the periodic wrap in x from frame-to-frame minimum images
         step = np.diff(positions[..., 0], axis=0)
-        step -= engine.width_um * np.round(step / engine.width_um)
+        step = minimum_image_along(step, engine.width_um)
         positions[1:, ..., 0] = positions[0, ..., 0] + np.cumsum(step, axis=0)
 
     counters = {name: engine.counters[name].cpu().numpy() for name in COUNTER_NAMES}

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from taichi_capillary.config import require
+from taichi_capillary.grid import minimum_image_along
 
 
 @dataclass(frozen=True)
@@ -115,8 +116,7 @@ def periodic_distance_um(
     """Euclidean distance to the source with the minimum image in y (positions [..., 2])."""
     dx = positions_um[..., 0] - source_um[0]
     dy = positions_um[..., 1] - source_um[1]
-    dy = dy - height_um * np.round(dy / height_um)
-    return np.hypot(dx, dy)
+    return np.hypot(dx, minimum_image_along(dy, height_um))
 
 
 def nearest_source_distance_um(

@@ -19,15 +19,13 @@ from typing import Any
 
 import torch
 
-from taichi_capillary.envs.chemotaxis import ACTION_NAMES
+from taichi_capillary.envs.chemotaxis import ACTION_NAMES, Action
 
 OBSERVATION_DIM = 1
 """Size of one observation of the chemotaxis task."""
 NORMALISER_KEYS = ("count", "mean", "variance", "clip", "eps")
 """Keys of a checkpoint's ``observation_normaliser`` record (``rl.PopulationObservationNormaliser``
 statistics of one member, frozen)."""
-
-TRANSLATE, ROTATE_CCW, ROTATE_CW, IDLE = range(len(ACTION_NAMES))
 
 
 class RandomPolicy:
@@ -51,8 +49,9 @@ class RunAndRotatePolicy:
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
         positive = observation[..., 0] > 0
-        return torch.where(positive, torch.full_like(positive, TRANSLATE, dtype=torch.int64),
-                           torch.full_like(positive, ROTATE_CCW, dtype=torch.int64))
+        return torch.where(positive,
+                           torch.full_like(positive, Action.TRANSLATE, dtype=torch.int64),
+                           torch.full_like(positive, Action.ROTATE_CCW, dtype=torch.int64))
 
 
 class LearnedPolicy:

@@ -17,19 +17,18 @@ from typing import Any
 import numpy as np
 
 from taichi_capillary.envs.chemotaxis import ACTION_NAMES, ChemotaxisConfig, ChemotaxisEnv
+from taichi_capillary.envs.factory import make_env
 
 
 def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> tuple[ChemotaxisEnv, float]:
     """A one-environment core and the largest possible |observation|."""
-    from taichi_capillary.training import make_engine
-
     if scene is None:
         from taichi_capillary.scene import build_scene
 
         scene = build_scene(progress=False)
     # The adapters run single episodes; the system resets happen through reset().
     config = config.without_resets()
-    core = ChemotaxisEnv(make_engine(scene, config, 1, device), config, scene.field)
+    core = make_env(scene, config, 1, device)
     bound = config.observation_weight * config.concentration_scale * float(
         np.max(scene.field.concentration))
     return core, bound

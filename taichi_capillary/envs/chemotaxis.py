@@ -22,14 +22,36 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from enum import IntEnum
 from typing import Any
 
 import numpy as np
 import torch
 
 from taichi_capillary.config import require
+from taichi_capillary.particles.engine import (
+    ACTION_IDLE,
+    ACTION_ROTATE_CCW,
+    ACTION_ROTATE_CW,
+    ACTION_TRANSLATE,
+)
 
-ACTION_NAMES = ("translate", "rotate_ccw", "rotate_cw", "idle")
+
+class Action(IntEnum):
+    """A robot's action at a decision; the values are the particle engine's action codes."""
+
+    TRANSLATE = ACTION_TRANSLATE
+    """Swim forward along the orientation for the whole decision interval."""
+    ROTATE_CCW = ACTION_ROTATE_CCW
+    """Turn counter-clockwise at the rotation rate (no swimming)."""
+    ROTATE_CW = ACTION_ROTATE_CW
+    """Turn clockwise at the rotation rate (no swimming)."""
+    IDLE = ACTION_IDLE
+    """Neither swim nor turn (Brownian motion and flow only)."""
+
+
+ACTION_NAMES = tuple(action.name.lower() for action in sorted(Action))
+"""The action names in code order: translate, rotate_ccw, rotate_cw, idle."""
 
 
 @dataclass(frozen=True)

@@ -28,8 +28,9 @@ import numpy as np
 
 from taichi_capillary.config import from_mapping
 from taichi_capillary.io import atomic_h5, atomic_path, code_version
+from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.plan import SweepConfig
-from taichi_capillary.sweeps.shard import shard_complete, shard_folder
+from taichi_capillary.sweeps.shard import shard_complete, shard_folder, shard_run
 
 SUMMARY_FIELDS = ("radius_um", "speed_bl", "members", "successes", "success_probability",
                   "ci_low", "ci_high", "cumulative_reward", "equilibrium_distance_um",
@@ -72,7 +73,7 @@ def member_results(out: str | os.PathLike[str], sweep: SweepConfig) -> list[dict
                            f"finish them")
     records = []
     for index in range(len(shards)):
-        result = json.loads((shard_folder(out, index) / "result.json").read_text())
+        result = shard_run(out, index).read_json(RunFolder.RESULT)
         records.extend(result["members"])
     return records
 

@@ -1,6 +1,6 @@
 """One shard of a sweep: train a batched mixed population, deploy its members, record results.
 
-A shard's folder ``DIR/shards/shard_KKKK/`` holds
+A shard's folder ``DIR/shards/shard_KKKK/`` is a ``RunFolder`` holding
 
     train/         an ordinary training run folder (resumable)
     deploy/        batch_KKK/summary.json and deploy.h5 of the members' deployments
@@ -23,18 +23,23 @@ from typing import Any
 
 import numpy as np
 
-from taichi_capillary.io import atomic_path, code_version, write_json
+from taichi_capillary.io import code_version
+from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.plan import SweepConfig
 
-COMPLETE = "COMPLETE"
+
+def shard_run(out: str | os.PathLike[str], index: int) -> RunFolder:
+    """The run folder of shard ``index`` of the sweep in ``out``."""
+    return RunFolder(Path(out) / "shards" / f"shard_{index:04d}")
 
 
 def shard_folder(out: str | os.PathLike[str], index: int) -> Path:
-    return Path(out) / "shards" / f"shard_{index:04d}"
+    """The path of shard ``index``'s folder."""
+    return shard_run(out, index).path
 
 
 def shard_complete(out: str | os.PathLike[str], index: int) -> bool:
-    return (shard_folder(out, index) / COMPLETE).exists()
+    return shard_run(out, index).is_complete
 
 
 def _configure_threads(arch: str, threads: int | None) -> str:
@@ -55,8 +60,9 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
     from taichi_capillary.scene import build_scene
     from taichi_capillary.training import Member, Trainer
 
-    folder = shard_folder(out, index)
-    if (folder / COMPLETE).exists():
+    run = shard_run(out, index)
+    folder = run.path
+    if run.is_complete:
         return str(folder)
     rows = sweep.shards()[index]
     folder.mkdir(parents=True, exist_ok=True)
@@ -68,9 +74,8 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
 
     def report(episodes: int, stage: str = "train") -> None:
         if stage != "train" or episodes % 10 == 0 or episodes == sweep.episodes:
-            write_json(folder / "progress.json", {"stage": stage, "episodes": episodes,
-                                                  "of": sweep.episodes,
-                                                  "members": len(members)})
+            run.write_json(RunFolder.PROGRESS, {"stage": stage, "episodes": episodes,
+                                                "of": sweep.episodes, "members": len(members)})
 
     trainer = Trainer(config, folder / "train", scene, device=device)
     trainer.train(progress=False, on_episode=report)
@@ -78,11 +83,10 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
     deployment = deploy_members(sweep, folder / "train", folder / "deploy", scene, device)
     records = member_records(rows, folder / "train", deployment, sweep,
                              deployment_particle_steps(sweep, scene.geometry))
-    write_json(folder / "result.json", {"shard": index, "code_version": code_version(),
-                                        "members": records})
+    run.write_json(RunFolder.RESULT, {"shard": index, "code_version": code_version(),
+                                      "members": records})
     report(sweep.episodes, stage="done")
-    with atomic_path(folder / COMPLETE) as tmp:
-        tmp.write_text(f"{len(records)} members\n")
+    run.mark_complete(f"{len(records)} members")
     return str(folder)
 
 
@@ -98,20 +102,16 @@ def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any, device:
     """Deploy every member's best checkpoint of ``run`` at its own radius and speed, in batches
     of ``batch_members`` (``out/batch_KKK/``); returns the merged per-member summaries."""
     from taichi_capillary.deployment.runner import DeployConfig
-    from taichi_capillary.deployment.service import (
-        deploy_groups,
-        learned_group,
-        run_checkpoints,
-    )
+    from taichi_capillary.deployment.service import deploy_groups, learned_group
 
-    paths = run_checkpoints(run)
+    paths = RunFolder(run).require_checkpoints()
     config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
                           record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
                           task=sweep.task, trajectory_envs=0)
     policies: dict[str, Any] = {}
     for index, start in enumerate(range(0, len(paths), batch_members)):
         folder = out / f"batch_{index:03d}"
-        summary_path = folder / "summary.json"  # written last: the batch's completion marker
+        summary_path = RunFolder(folder).summary_path  # written last: the batch is complete
         if not summary_path.exists():
             group, payloads = learned_group(paths[start:start + batch_members], repeats=1,
                                             seed=sweep.seed, device=device)

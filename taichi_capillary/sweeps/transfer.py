@@ -24,12 +24,15 @@ from typing import Any
 import numpy as np
 
 from taichi_capillary.config import ConfigError, to_dict
-from taichi_capillary.io import atomic_h5, atomic_path, code_version, write_json
+from taichi_capillary.io import atomic_h5, code_version, write_json
+from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.plan import SweepConfig
 from taichi_capillary.sweeps.results import tabulate, write_summary_csv
 
 BATCH_ENVS = 32
 """Environments per deployment batch (points x deployments)."""
+BATCH_RECORDS = "records.json"
+"""A batch's per-deployment records inside its run folder, written when the batch is done."""
 
 
 def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
@@ -71,11 +74,11 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     particle_steps = deployment_particle_steps(sweep, scene.geometry)
     for index, batch in enumerate(tqdm(batches, desc="transfer", unit="batch",
                                        disable=not progress)):
-        folder = out / "batches" / f"batch_{index:04d}"
-        done = folder / "records.json"
+        folder = RunFolder(out / "batches" / f"batch_{index:04d}")
+        done = folder.path / BATCH_RECORDS  # written last: the batch is complete
         if not done.exists():
             summary = _deploy_batch(checkpoint, sweep, [points[p] for p in batch], repeats,
-                                    scene, torch_device(), folder)
+                                    scene, torch_device(), folder.path)
             batch_records = []
             for slot, point in enumerate(batch):
                 entry = summary["policies"][f"point_{slot:03d}"]
@@ -90,9 +93,8 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
                         "time_to_equilibrium_s": float(metrics["time_to_equilibrium_s"]),
                         "counters": dict(metrics.get("counters", {})),
                         "particle_steps": particle_steps})
-            with atomic_path(done) as tmp:
-                tmp.write_text(json.dumps(batch_records))
-        records.extend(json.loads(done.read_text()))
+            folder.write_json(BATCH_RECORDS, batch_records)
+        records.extend(folder.read_json(BATCH_RECORDS))
     transfer_sweep = dataclasses.replace(sweep, members_per_point=repeats)
     table = tabulate(records, transfer_sweep)
     with atomic_h5(out / "phase_diagram.h5", to_dict(transfer_sweep), seed=sweep.seed) as handle:
