@@ -9,14 +9,25 @@
     (``simulate.brownian``, WCA pair energy, periodic box, vmapped over the environments, 50
     steps per jitted call) at the same particle count.
 
-Usage: ``python benchmarks/particles.py [--envs 64] [--calls 20] [--threads 2] [--skip-jax]``.
+(e) with ``--baseline REV``: case (a) for this tree against the engine of git revision REV
+    (``git archive`` into a temporary folder, imported through PYTHONPATH), each in its own
+    subprocess, alternating rounds; prints the median ratio this tree / REV of the rates per CPU
+    second of the process (wall rates swing by 2x on a shared machine), issue 16's target being
+    >= 1.7 (>= 4e7 particle-steps/s where REV did 2.3e7).
+
+Usage: ``python benchmarks/particles.py [--envs 64] [--calls 20] [--threads 2] [--skip-jax]
+[--baseline HEAD --rounds 3]``.
 Prints particle-steps per second for each case and the ratios; nothing here is a test.
 """
 
 import argparse
 import math
 import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import torch
 
@@ -177,13 +188,70 @@ def jax_md_case(engine, calls: int) -> float:
     return measure(call, engine.n_envs * engine.n_particles * 50, calls)[0]
 
 
+_CASE_A = """
+import sys, torch
+envs, threads, calls = (int(value) for value in sys.argv[2:5])
+from taichi_capillary.runtime import init_taichi
+init_taichi("cpu", threads=threads)
+torch.set_num_threads(threads)
+from taichi_capillary.geometry import resolve_geometry
+from taichi_capillary.particles import SystemConfig
+from taichi_capillary.scene import cached_flow
+sys.path.insert(0, {benchmarks!r})
+from particles import taichi_case
+geometry = resolve_geometry(None)
+flow = cached_flow(geometry, depth_um=7.94, arch="cpu")
+rate, cores, engine = taichi_case(SystemConfig(), geometry, flow, envs, calls)
+print("RATE", rate, rate / cores)  # per wall second, per CPU second of the process
+"""
+
+
+def baseline_ratio(revision: str, args: argparse.Namespace) -> None:
+    """(e): case (a) here and at ``revision``, alternating subprocesses; median ratio."""
+    root = Path(__file__).resolve().parents[1]
+    script = _CASE_A.format(benchmarks=str(Path(__file__).resolve().parent))
+    with tempfile.TemporaryDirectory() as folder, tempfile.TemporaryDirectory() as empty:
+        archive = subprocess.run(["git", "-C", str(root), "archive", revision],
+                                 capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", folder], input=archive, check=True)
+        trees = {"this tree": str(root), revision: folder}
+        rates: dict[str, list[float]] = {name: [] for name in trees}
+        for round_ in range(args.rounds):
+            for name, path in (trees.items() if round_ % 2 == 0 else
+                               reversed(list(trees.items()))):
+                environment = dict(os.environ, PYTHONPATH=path)
+                done = subprocess.run(
+                    [sys.executable, "-c", script, "x", str(args.envs), str(args.threads),
+                     str(args.calls)], capture_output=True, text=True, env=environment,
+                    cwd=empty)  # not the archive: "python -c" imports from its cwd first
+                line = [x for x in done.stdout.splitlines() if x.startswith("RATE")]
+                if done.returncode or not line:
+                    raise SystemExit(f"{name} failed:\n{done.stderr[-3000:]}")
+                wall_rate, cpu_rate = (float(x) for x in line[0].split()[1:3])
+                rates[name].append(cpu_rate)
+                print(f"    round {round_ + 1}: {name}: {wall_rate:.3g} particle-steps per wall "
+                      f"second, {cpu_rate:.3g} per CPU second")
+    here = sorted(rates["this tree"])[len(rates["this tree"]) // 2]
+    there = sorted(rates[revision])[len(rates[revision]) // 2]
+    ratios = sorted(a / b for a, b in zip(rates["this tree"], rates[revision], strict=True))
+    print(f"(e) training config, this tree / {revision}, per CPU second of the process (robust "
+          f"to the other jobs of a shared machine): median {here:.3g} / {there:.3g}; "
+          f"median per-round ratio {ratios[len(ratios) // 2]:.2f}x (target >= 1.7x: "
+          f"{'met' if ratios[len(ratios) // 2] >= 1.7 else 'NOT met'})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--envs", type=int, default=64)
     parser.add_argument("--calls", type=int, default=20, help="advance(50) calls per timing")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--skip-jax", action="store_true")
+    parser.add_argument("--baseline", help="git revision to compare case (a) against (e)")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds for (e)")
     args = parser.parse_args()
+    if args.baseline:
+        baseline_ratio(args.baseline, args)
+        return
     torch.set_num_threads(args.threads)
     from taichi_capillary.geometry import resolve_geometry
     from taichi_capillary.particles import SystemConfig

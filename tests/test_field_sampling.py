@@ -179,3 +179,23 @@ def test_sampling_rejects_bad_grids() -> None:
         bilinear_periodic_y_numpy(np.zeros((4, 1)), 0.0, 0.0, 1.0)
     with pytest.raises(ValueError, match="dx_um"):
         bilinear_periodic_y_numpy(np.zeros((4, 4)), 0.0, 0.0, 0.0)
+
+
+def test_periodic_x_sampling_wraps_x_like_y() -> None:
+    grid = _grid(NY, NX, seed=9).astype(np.float64)
+    x, y = (values.astype(np.float64) for values in _points(seed=10))
+    base = bilinear_periodic_y_numpy(grid, x, y, DX, periodic_x=True)
+    for shift in (-2, 1, 3):
+        np.testing.assert_allclose(
+            bilinear_periodic_y_numpy(grid, x + shift * WIDTH, y, DX, periodic_x=True), base,
+            rtol=0, atol=1e-9)
+    i, j = np.meshgrid(np.arange(NX), np.arange(NY))
+    np.testing.assert_allclose(
+        bilinear_periodic_y_numpy(grid, (i + 0.5) * DX, (j + 0.5) * DX, DX, periodic_x=True),
+        grid, rtol=0, atol=1e-12)
+    # on the x seam: halfway between the last and the first column (clamped: the first column)
+    rows = (np.arange(NY) + 0.5) * DX
+    seam = bilinear_periodic_y_numpy(grid, np.zeros(NY), rows, DX, periodic_x=True)
+    np.testing.assert_allclose(seam, 0.5 * (grid[:, 0] + grid[:, -1]), rtol=0, atol=1e-12)
+    clamped = bilinear_periodic_y_numpy(grid, np.zeros(NY), rows, DX)
+    np.testing.assert_allclose(clamped, grid[:, 0], rtol=0, atol=1e-12)

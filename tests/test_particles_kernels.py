@@ -214,7 +214,7 @@ def _lookup_kernel(grid: ti.types.ndarray(dtype=ti.f32, ndim=3),
 
 
 @pytest.mark.parametrize("periodic_x", [0, 1])
-def test_fused_lookup_matches_numpy_twin_and_shared_sampler(taichi_cpu, periodic_x):
+def test_fused_lookup_matches_the_shared_numpy_twin(taichi_cpu, periodic_x):
     generator = np.random.default_rng(3)
     ny, nx, dx = 23, 17, 0.5
     grid = generator.normal(size=(ny, nx, 4)).astype(np.float32)
@@ -230,9 +230,7 @@ def test_fused_lookup_matches_numpy_twin_and_shared_sampler(taichi_cpu, periodic
     expected_normal = walls.sample_normal_numpy(normal, points[:, 0], points[:, 1], dx,
                                                 bool(periodic_x))
     np.testing.assert_allclose(out[:, 3:], expected_normal, atol=2e-5)
-    if not periodic_x:  # same convention as the project's shared sampler
-        shared = bilinear_periodic_y_numpy(grid[..., :3], points[:, 0], points[:, 1], dx)
-        np.testing.assert_allclose(out[:, :3], shared, atol=2e-5)
+    assert walls.sample_grid_numpy is bilinear_periodic_y_numpy  # one sampler, one twin
 
 
 def test_lookup_within_reach_reads_the_normal_only_near_walls(taichi_cpu):

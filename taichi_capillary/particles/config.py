@@ -12,9 +12,11 @@ import math
 from dataclasses import dataclass, field
 
 from taichi_capillary.config import require
-
-BOLTZMANN_J_PER_K = 1.380649e-23
-"""Boltzmann constant (exact SI value)."""
+from taichi_capillary.physics import (
+    BODY_TEMPERATURE_K,
+    WATER_VISCOSITY_PA_S,
+    thermal_energy_j,
+)
 
 
 @dataclass(frozen=True)
@@ -50,9 +52,9 @@ class SystemConfig:
     """Effective RBC radius in µm."""
     dt_s: float = 0.002
     """Euler–Maruyama time step in s."""
-    temperature_k: float = 310.15
+    temperature_k: float = BODY_TEMPERATURE_K
     """Temperature in K (0 switches thermal noise and the kT-scaled WCA off)."""
-    viscosity_pa_s: float = 0.89e-3
+    viscosity_pa_s: float = WATER_VISCOSITY_PA_S
     """Solvent viscosity in Pa s (plasma: 1.2e-3)."""
     wca_epsilon_kt: float = 1.0
     """WCA strength V0 in units of kT (SPEC: 1)."""
@@ -95,6 +97,18 @@ class SystemConfig:
     """Width of the wall-free box used when no geometry is given (periodic in x and y)."""
     open_box_height_um: float = 184.13
     """Height of the wall-free box used when no geometry is given."""
+    n_blockages: int = 0
+    """Number of blockage particles per environment (the last n_blockages particles, after the
+    robots and the RBCs); passive like the RBCs (Brownian motion, flow, forces; no swimming)."""
+    blockage_radius_um: float = 1.2
+    """Blockage particle radius a_b in µm."""
+    bond_epsilon_kt: float = 76.94
+    """Depth eps_b of the Lennard-Jones bond between two blockages, in kT: V(r) = 4 eps_b
+    [(s/r)^12 - (s/r)^6] - V(r_c) for r < r_c (shifted to zero at the cutoff), with
+    s = (a_i + a_j) 2^(-1/6); every other pair (and blockage-wall) is WCA."""
+    bond_cutoff_sigma: float = 2.5
+    """Cutoff r_c of the blockage-blockage Lennard-Jones bond in units of its sigma (must exceed
+    the WCA cutoff 2^(1/6) = 1.12 for an attractive part)."""
     robot: ParticleConfig = field(default_factory=ParticleConfig)
     """Default robot parameters for every environment."""
 
@@ -120,13 +134,21 @@ class SystemConfig:
         require(0 <= self.robot_start_y_min_fraction < self.robot_start_y_max_fraction <= 1,
                 "need 0 <= robot_start_y_min_fraction < robot_start_y_max_fraction <= 1")
         require(self.placement_attempts >= 1, "placement_attempts must be >= 1")
+        require(self.n_blockages >= 0, f"n_blockages must be >= 0, got {self.n_blockages}")
+        require(self.blockage_radius_um > 0,
+                f"blockage_radius_um must be positive, got {self.blockage_radius_um}")
+        require(self.bond_epsilon_kt >= 0,
+                f"bond_epsilon_kt must be >= 0, got {self.bond_epsilon_kt}")
+        require(self.bond_cutoff_sigma > 2.0 ** (1.0 / 6.0),
+                f"bond_cutoff_sigma must exceed 2^(1/6) = 1.1225 (the WCA cutoff) for an "
+                f"attractive bond, got {self.bond_cutoff_sigma}")
         require(self.open_box_width_um > 0 and self.open_box_height_um > 0,
                 "the open box size must be positive")
 
     @property
     def kt_j(self) -> float:
         """Thermal energy kT in J."""
-        return BOLTZMANN_J_PER_K * self.temperature_k
+        return thermal_energy_j(self.temperature_k)
 
     def resolved_rbc_count(self, lumen_area_um2: float) -> int:
         """RBCs per environment: ``rbc_count`` or round(fraction * lumen / (pi a_rbc^2))."""

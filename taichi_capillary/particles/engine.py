@@ -1,9 +1,20 @@
 """``ParticleEngine``: batched Brownian dynamics of robots and RBCs, state in torch tensors.
 
-One engine holds E independent environments of N = n_robots + n_rbc particles in one geometry
-(or a wall-free box periodic in x and y), with one flow field and one chemical field shared by all
-environments. Each environment has its own robot radius, swim speed, flow scale and seed.
-All state lives in torch tensors on the Taichi device that the kernels read and write in place.
+One engine holds E independent environments of N = n_robots + n_rbc + n_blockages particles in
+one geometry (or a wall-free box periodic in x and y), with one flow field and one chemical field
+shared by all environments.
+
+Particle order (every ``[E, N, ...]`` tensor): robots ``0 .. n_robots-1``, then the RBCs, then
+the blockages; ``species_slices()`` gives ``{"robot": slice, "rbc": slice, "blockage": slice}``.
+Blockages (``SystemConfig.n_blockages``, radius ``blockage_radius_um``) are passive like the RBCs;
+two blockages interact by a Lennard-Jones bond (``forces.bond_force``), every other pair and
+blockage-wall by WCA. At a reset they are placed at random like the RBCs, or at the positions
+given to ``set_blockage_start`` (the others are then placed clear of them). Inputs that may change
+during a run (see ``inputs.EngineInputs``): ``set_flow``, ``set_concentration``,
+``set_particle_positions`` (or write ``position_um`` and call ``positions_changed()``).
+
+Each environment has its own robot radius, swim speed, flow scale and seed. All state lives in
+torch tensors on the Taichi device that the kernels read and write in place.
 
 Taichi: the engine uses the Taichi of the process as it finds it (initialised by
 ``runtime.init_taichi`` or by a plain ``ti.init(arch=ti.cpu)`` / ``ti.init(arch=ti.cuda)``), and
@@ -31,6 +42,7 @@ import torch
 from taichi_capillary.particles import kernels
 from taichi_capillary.particles.config import SystemConfig
 from taichi_capillary.particles.forces import fraction_for_force_numpy, held_force_numpy
+from taichi_capillary.particles.inputs import EngineInputs
 from taichi_capillary.particles.walls import (
     packed_grids,
     signed_distance_um,
@@ -56,7 +68,7 @@ class ContactForceWarning(UserWarning):
     x sigma, so robots can pass through each other, RBCs or walls."""
 
 
-class ParticleEngine:
+class ParticleEngine(EngineInputs):
     """Batched overdamped Langevin dynamics (SPEC section 5) for ``n_envs`` environments.
 
     Args:
@@ -100,9 +112,12 @@ class ParticleEngine:
         self._setup_domain(geometry, flow)
         self.n_robots = int(config.n_robots)
         self.n_rbc = config.resolved_rbc_count(self.lumen_area_um2)
-        self.n_particles = self.n_robots + self.n_rbc
+        self.n_blockages = int(config.n_blockages)
+        self.n_particles = self.n_robots + self.n_rbc + self.n_blockages
         if self.n_particles < 1:
-            raise ValueError("the system has no particles: set n_robots and/or rbc_count > 0")
+            raise ValueError("the system has no particles: set n_robots, rbc_count and/or "
+                             "n_blockages > 0")
+        self._blockage_start: torch.Tensor | None = None
         self._setup_concentration(concentration)
         self._allocate()
         robot = config.robot
@@ -171,6 +186,10 @@ class ParticleEngine:
 
     def _setup_concentration(self, concentration: Any | None) -> None:
         self._concentration = None
+        self._sense = False  # the advance kernel samples the field at the robots at its end
+        self._sensed_valid = False
+        self._field_or_dummy = torch.zeros((2, 2), dtype=torch.float32, device=self.device)
+        self._field_inv_dx = 1.0
         if concentration is None:
             return
         values = np.asarray(concentration.concentration, dtype=np.float32)
@@ -184,8 +203,12 @@ class ParticleEngine:
                 f"the chemical field covers {extent[0]:.3f} x {extent[1]:.3f} µm but the domain "
                 f"is {self.width_um:.3f} x {self.height_um:.3f} µm; compute the field on this "
                 "geometry")
-        self._concentration = torch.from_numpy(np.ascontiguousarray(values)).to(self.device)
+        # a copy: set_concentration writes into it, which must not change the caller's field
+        self._concentration = torch.from_numpy(np.array(values, dtype=np.float32)).to(self.device)
         self._concentration_inv_dx = 1.0 / dx
+        self._field_or_dummy = self._concentration
+        self._field_inv_dx = self._concentration_inv_dx
+        self._sense = self.n_robots > 0
 
     def _allocate(self) -> None:
         e, n = self.n_envs, self.n_particles
@@ -216,6 +239,7 @@ class ParticleEngine:
         self._cache_valid = torch.zeros(e, dtype=torch.int32, **options)
         self._idle = torch.full((e, max(self.n_robots, 1)), ACTION_IDLE, dtype=torch.int32,
                                 **options)
+        self._sensed = torch.zeros((e, max(self.n_robots, 1)), dtype=torch.float32, **options)
         if n > MAX_PARTICLES_PER_ENV:
             raise ValueError(
                 f"{n} particles per environment is more than the engine's thread-local buffers "
@@ -279,6 +303,7 @@ class ParticleEngine:
         radius = torch.full((self.n_envs, self.n_particles), cfg.rbc_radius_um,
                             dtype=torch.float64)
         radius[:, : self.n_robots] = settings["radius"][:, None]
+        radius[:, self.species_slices()["blockage"]] = cfg.blockage_radius_um
         kt = cfg.kt_j
         gamma_t = 6 * math.pi * cfg.viscosity_pa_s * radius * 1e-6
         gamma_r = 8 * math.pi * cfg.viscosity_pa_s * (radius * 1e-6) ** 3
@@ -310,6 +335,8 @@ class ParticleEngine:
             cutoffs["robot-robot"] = 2 * radius
         if self.n_rbc > 0:
             cutoffs["robot-RBC"] = radius + self.config.rbc_radius_um
+        if self.n_blockages > 0:
+            cutoffs["robot-blockage"] = radius + self.config.blockage_radius_um
         if self.has_walls:
             cutoffs["robot-wall"] = radius
         return cutoffs
@@ -317,7 +344,7 @@ class ParticleEngine:
     def contact_forces(self) -> dict[str, np.ndarray]:
         """Per env [E] (kT/µm): the robots' swim force ``swim`` = gamma_t v / kT and the WCA
         force held below ``force_extrapolation_fraction`` x sigma for each contact a robot can
-        make here (``robot-robot``, ``robot-RBC``, ``robot-wall``)."""
+        make here (``robot-robot``, ``robot-RBC``, ``robot-blockage``, ``robot-wall``)."""
         cfg = self.config
         if self.n_robots == 0:
             return {"swim": np.zeros(self.n_envs)}
@@ -379,6 +406,12 @@ class ParticleEngine:
         the noise after a reset never repeats earlier noise."""
         mask = self._env_mask(env_mask)
         cfg = self.config
+        self._sensed_valid = False
+        first_fixed = self.n_particles
+        if self._blockage_start is not None:
+            first_fixed = self.n_particles - self.n_blockages
+            chosen = mask.bool()
+            self.position_um[chosen, first_fixed:] = self._blockage_start[chosen]
         kernels.place_kernel(
             self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
             self._params, mask, self._seed, self.reset_count, self._failures, self._grid,
@@ -386,19 +419,13 @@ class ParticleEngine:
             1.0 / self.dx_um, self.periodic_x, self.has_walls,
             cfg.robot_start_y_min_fraction * self.height_um,
             cfg.robot_start_y_max_fraction * self.height_um, cfg.placement_attempts, self._block,
-            self._spread)
+            self._spread, first_fixed)
         failed = int((self._failures * mask).sum())
         if failed:
             raise ValueError(
                 f"could not place {failed} particle(s) without overlap after "
                 f"{cfg.placement_attempts} attempts each; lower rbc_count / rbc_area_fraction "
                 "or the number of robots, or widen the robot start region")
-
-    def positions_changed(self) -> None:
-        """Call after writing ``position_um`` / ``orientation_rad`` yourself: the cached wall
-        forces, flow and neighbour lists are rebuilt at the next ``advance``."""
-        self._cache_valid.zero_()
-        self._neighbour_count.fill_(-1)
 
     def _actions(self, actions: Any | None) -> torch.Tensor:
         if actions is None or self.n_robots == 0:
@@ -434,12 +461,23 @@ class ParticleEngine:
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
             cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
-            int(cfg.rbc_rotational_diffusion), self._capacity, self._block, self._spread)
+            int(cfg.rbc_rotational_diffusion), self._capacity, self._block, self._spread,
+            self.n_blockages > 0, self.n_particles - self.n_blockages, cfg.bond_cutoff_sigma,
+            cfg.bond_epsilon_kt, self._sense, self._field_or_dummy, self._field_inv_dx,
+            self._sensed)
+        self._sensed_valid = self._sense
 
     def robot_concentration(self) -> torch.Tensor:
-        """The chemical field f sampled (bilinear) at the robot positions, [E, n_robots]."""
+        """The chemical field f sampled (bilinear) at the robot positions, [E, n_robots].
+
+        Right after :meth:`advance` this is the copy the advance kernel sampled at its end (no
+        launch); after anything else that moves particles (``reset``, ``positions_changed``,
+        ``set_particle_positions``, ``load_state_dict``) or changes the field, it is sampled
+        anew."""
         if self._concentration is None:
             raise ValueError("the engine was built without a chemical field (concentration=None)")
+        if self._sensed_valid:
+            return self._sensed[:, : self.n_robots].clone()
         out = torch.zeros((self.n_envs, max(self.n_robots, 1)), dtype=torch.float32,
                           device=self.device)
         if self.n_robots:
@@ -482,6 +520,7 @@ class ParticleEngine:
     def describe(self) -> dict[str, Any]:
         """Domain and population summary (for output attributes)."""
         return {"n_envs": self.n_envs, "n_robots": self.n_robots, "n_rbc": self.n_rbc,
+                "n_blockages": self.n_blockages,
                 "width_um": self.width_um, "height_um": self.height_um, "dx_um": self.dx_um,
                 "walls": bool(self.has_walls), "periodic_x": bool(self.periodic_x),
                 "lumen_area_um2": self.lumen_area_um2}
@@ -513,3 +552,4 @@ class ParticleEngine:
                 raise ValueError(f"engine state {name!r} has shape {tuple(value.shape)}, this "
                                  f"engine expects {tuple(target.shape)}: different system size")
             target.copy_(value.to(target.device))
+        self._sensed_valid = False

@@ -1,4 +1,5 @@
-"""Weeks–Chandler–Andersen repulsion between particles and against walls (SPEC section 5).
+"""Weeks–Chandler–Andersen repulsion between particles and against walls, and the Lennard-Jones
+bond between blockage particles (SPEC section 5).
 
 Energies are in kT, lengths in µm, forces in kT/µm.
 
@@ -10,6 +11,11 @@ Energies are in kT, lengths in µm, forces in kT/µm.
 The force magnitude is ``F(r) = -V'(r) = (24 eps / r) [2 (s/r)^12 - (s/r)^6]``. Below
 ``r_x = extrapolation * s`` the force is held at ``F(r_x)`` (HOOMD's "extrapolated" wall mode), so
 deep overlaps and particles found on or behind the wall surface get a large but finite push.
+Blockage pairs: ``V(r) = 4 eps_b [(s/r)^12 - (s/r)^6] - V(r_c)`` for ``r < r_c = c s``
+(``c = bond_cutoff_sigma``, 2.5), the same ``s``; the shift makes the energy continuous at
+r_c and changes no force (the force itself jumps to zero there, by 24 eps_b/r_c (2 c^-12 - c^-6),
+-1.4 kT/µm for the default blockages). Held below ``extrapolation * s`` like the WCA force.
+
 The held force must exceed every swim force (SPEC section 5), or swimmers pass through each
 other and into walls: :func:`held_force_numpy` and :func:`fraction_for_force_numpy` give the
 numbers the engine checks.
@@ -57,6 +63,30 @@ def pair_force(dx, dy, cutoff, epsilon, extrapolation):
 
 
 @ti.func
+def bond_force(dx, dy, contact, cutoff_sigma, epsilon, extrapolation):
+    """Lennard-Jones bond force on blockage i from blockage j, (dx, dy) = r_j - r_i (minimum
+    image): ``V = 4 eps [(s/r)^12 - (s/r)^6] - V(r_c)`` with ``s = contact 2^(-1/6)``
+    (``contact`` = a_i + a_j, the potential's minimum) and ``r_c = cutoff_sigma s``; repulsive
+    inside the minimum, attractive beyond it, zero at and beyond r_c (the shift changes no force).
+    Held below ``extrapolation`` s like :func:`pair_force`. Returns (fx, fy) in kT/µm."""
+    fx = 0.0
+    fy = 0.0
+    r2 = dx * dx + dy * dy
+    sigma2 = contact * contact * SIGMA_OVER_CUTOFF_SQ
+    cutoff2 = sigma2 * cutoff_sigma * cutoff_sigma
+    if r2 < cutoff2 and r2 > 0.0:
+        limit2 = sigma2 * extrapolation * extrapolation
+        scale = 0.0
+        if r2 >= limit2:
+            scale = _wca_force_over_r(r2, sigma2, epsilon)
+        else:
+            scale = _wca_force_over_r(limit2, sigma2, epsilon) * ti.sqrt(limit2 / r2)
+        fx = -scale * dx
+        fy = -scale * dy
+    return fx, fy
+
+
+@ti.func
 def wall_force_magnitude(distance, radius, epsilon, extrapolation):
     """WCA wall force (kT/µm, along the normal into the fluid) at signed distance ``distance``."""
     sigma2 = radius * radius * SIGMA_OVER_CUTOFF_SQ
@@ -75,6 +105,19 @@ def evaluate_pair_force(
     """Thin kernel: ``out[p] = pair_force(dx[p], dy[p], ...)`` (for tests and callers)."""
     for p in dx:
         fx, fy = pair_force(dx[p], dy[p], cutoff, epsilon, extrapolation)
+        out[p, 0] = fx
+        out[p, 1] = fy
+
+
+@ti.kernel
+def evaluate_bond_force(
+    dx: ti.types.ndarray(dtype=ti.f32, ndim=1), dy: ti.types.ndarray(dtype=ti.f32, ndim=1),
+    contact: ti.f32, cutoff_sigma: ti.f32, epsilon: ti.f32, extrapolation: ti.f32,
+    out: ti.types.ndarray(dtype=ti.f32, ndim=2),
+):
+    """Thin kernel: ``out[p] = bond_force(dx[p], dy[p], ...)`` (for tests and callers)."""
+    for p in dx:
+        fx, fy = bond_force(dx[p], dy[p], contact, cutoff_sigma, epsilon, extrapolation)
         out[p, 0] = fx
         out[p, 1] = fy
 
@@ -146,5 +189,38 @@ def pair_force_numpy(dx, dy, cutoff, epsilon: float = 1.0, extrapolation: float 
     r = np.hypot(dx, dy)
     magnitude = wca_force_magnitude_numpy(r, cutoff, epsilon, extrapolation)
     with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(r > 0, magnitude / np.where(r > 0, r, 1.0), 0.0)
+    return -scale * dx, -scale * dy
+
+
+def lj_potential_numpy(r, contact: float, cutoff_sigma: float = 2.5,
+                       epsilon: float = 1.0) -> np.ndarray:
+    """Lennard-Jones bond energy (kT), shifted to zero at the cutoff: ``4 eps [(s/r)^12 -
+    (s/r)^6] - V(r_c)`` for r < r_c = cutoff_sigma s, s = contact 2^(-1/6); zero beyond."""
+    r = np.asarray(r, dtype=np.float64)
+    sigma = contact * 2.0 ** (-1.0 / 6.0)
+    cutoff = cutoff_sigma * sigma
+
+    def bare(distance):
+        s6 = (sigma / distance) ** 6
+        return 4.0 * epsilon * (s6 * s6 - s6)
+
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        energy = bare(r) - bare(cutoff)
+    return np.where(r < cutoff, energy, 0.0)
+
+
+def bond_force_numpy(dx, dy, contact, cutoff_sigma: float = 2.5, epsilon: float = 1.0,
+                     extrapolation: float = 0.7):
+    """NumPy twin of :func:`bond_force`: force on i for (dx, dy) = r_j - r_i (kT/µm)."""
+    dx = np.asarray(dx, dtype=np.float64)
+    dy = np.asarray(dy, dtype=np.float64)
+    r = np.hypot(dx, dy)
+    sigma = np.asarray(contact, dtype=np.float64) * 2.0 ** (-1.0 / 6.0)
+    r_eff = np.maximum(r, extrapolation * sigma)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        s6 = (sigma / r_eff) ** 6
+        magnitude = 24.0 * epsilon * (2.0 * s6 * s6 - s6) / r_eff
+        magnitude = np.where(r < cutoff_sigma * sigma, magnitude, 0.0)
         scale = np.where(r > 0, magnitude / np.where(r > 0, r, 1.0), 0.0)
     return -scale * dx, -scale * dy

@@ -9,17 +9,21 @@ thread count. With thousands of environments the same layout fills a GPU. On the
 environment spans 512 loop iterations (``runtime.env_loop_spread``), one task of Taichi's thread
 pool, or all environments would run on one thread.
 
-Per step and environment, four short loops: (1) Philox noise into a thread-local buffer; (2) WCA
-pair forces gathered from a Verlet list (all j != i within cutoff + skin, ascending j, so the
-summation order is the same whatever the skin or the list's age; with Taichi's default fast math
-the compiler may still contract the sum differently for lists of different lengths, so runs with
-another skin or capacity agree to ~1e-7 µm, and bit for bit with ``fast_math=False``:
-tests/test_particles_neighbours.py); (3) the update: pair + cached wall force, swim force /
-turning from the action, displacement cap, flow advection, noise, periodic wrap with an image
-counter for the unwrapped y; (4) one fused lookup (signed distance, normal, flow) at the new
-positions, with the wall push-back when needed, cached for the next step. Short loops over
-thread-local buffers let the CPU overlap independent particles; one long loop body was
-latency-bound (1.8x slower).
+Per step and environment, four short loops: (1) WCA pair forces gathered from a Verlet list
+(all j != i within cutoff + skin, ascending j, so the summation order is the same whatever
+the skin or the list's age; with Taichi's default fast math the compiler may still contract
+the sum differently for lists of different lengths, so runs with another skin or capacity
+agree to ~1e-7 µm, and bit for bit with ``fast_math=False``: tests/test_particles_neighbours.py);
+(2) the update: pair + cached wall force, swim force /
+turning from the action, displacement cap, flow advection, the Philox noise drawn inline
+(``particle_noise``), periodic wrap with an image counter for the unwrapped y; (3) the grid
+lookup (signed distance, flow) at the new positions into a thread-local buffer, a short loop of
+independent loads that the CPU overlaps across particles; (4) for the particles within reach of
+a wall the fused lookup (distance, normal, flow, wall force) and the push-back when needed, the
+results cached for the next step. Short loops over thread-local buffers let the CPU overlap
+independent particles; one long loop body was latency-bound (1.8x slower). Splitting the grid
+reads out of the last loop and drawing the noise inline instead of through a buffer measured
+1.16-1.18x (benchmarks/particles.py --baseline).
 
 All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
 Positions and orientations are float64 (a float32 coordinate near 100 µm rounds every 0.6 nm
@@ -33,7 +37,12 @@ turn step omega dt rad, flow step flow_scale v dt µm, unused). Counters ``[E, 4
 
 import taichi as ti
 
-from taichi_capillary.particles.forces import pair_force, wall_force_magnitude
+from taichi_capillary.particles.forces import (
+    SIGMA_OVER_CUTOFF,
+    bond_force,
+    pair_force,
+    wall_force_magnitude,
+)
 from taichi_capillary.particles.rng import (
     STREAM_PLACEMENT,
     normal_pair,
@@ -100,9 +109,10 @@ def wrap(value, period):
 @ti.func
 def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
                          neighbour_count: I32_2, reference: F64_3, skin, width, height,
-                         periodic_x, counts: ti.template()):
-    """Verlet list of environment ``e``: for each i, every j != i within a_i + a_j + skin, in
-    ascending j.
+                         periodic_x, counts: ti.template(), bonds: ti.template(), first_bonded,
+                         bond_cutoff_sigma):
+    """Verlet list of environment ``e``: for each i, every j != i within a_i + a_j + skin (two
+    blockages: their bond cutoff + skin), in ascending j.
 
     Each pair is tested once (j > i) and entered in both lists; with i ascending outside and j
     ascending inside, every list comes out sorted. ``counts`` is a thread-local buffer of at
@@ -121,6 +131,10 @@ def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
             dx = minimum_image(position[e, j, 0] - xi, width, periodic_x)
             dy = minimum_image(position[e, j, 1] - yi, height, 1)
             reach = ai + params[e, j, 0]
+            if ti.static(bonds):
+                if i >= first_bonded:  # and j > i: a blockage pair
+                    reach = (bond_cutoff_sigma * SIGMA_OVER_CUTOFF
+                             * (params[e, i, 0] + params[e, j, 0]) + skin)
             if dx * dx + dy * dy < reach * reach:
                 slot_i = counts[i]
                 slot_j = counts[j]
@@ -154,9 +168,11 @@ def max_displacement_sq(e, position: F64_3, reference: F64_3, width, height, per
 @ti.func
 def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
                            neighbour_count: I32_2, force: ti.template(), width, height,
-                           periodic_x, epsilon, extrapolation):
+                           periodic_x, epsilon, extrapolation, bonds: ti.template(),
+                           first_bonded, bond_cutoff_sigma, bond_epsilon):
     """WCA pair forces of env ``e`` into the local buffer ``force`` (x, y per particle),
-    gathered per particle in ascending j.
+    gathered per particle in ascending j; with ``bonds`` (compile-time), pairs of particles
+    >= ``first_bonded`` (the blockages) take the Lennard-Jones bond instead.
 
     Pure gather (no scatter): the sum for i visits its in-range partners in ascending index
     order whatever the list holds beyond them, so the result does not depend on when the list
@@ -181,7 +197,18 @@ def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
             dx = ti.cast(minimum_image(position[e, j, 0] - xi, width, periodic_x), ti.f32)
             dy = ti.cast(minimum_image(position[e, j, 1] - yi, height, 1), ti.f32)
             cutoff = ai + params[e, j, 0]
-            if j != i and dx * dx + dy * dy < cutoff * cutoff:
+            if ti.static(bonds):
+                if i >= first_bonded and j >= first_bonded:
+                    if j != i:
+                        fx, fy = bond_force(dx, dy, cutoff, bond_cutoff_sigma, bond_epsilon,
+                                            extrapolation)
+                        fxi += fx
+                        fyi += fy
+                elif j != i and dx * dx + dy * dy < cutoff * cutoff:
+                    fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
+                    fxi += fx
+                    fyi += fy
+            elif j != i and dx * dx + dy * dy < cutoff * cutoff:
                 fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
                 fxi += fx
                 fyi += fy
@@ -225,35 +252,25 @@ def refresh_lookup(e, i, grid: F32_3, normal: F32_3, position: F64_3, params: F3
 
 
 @ti.func
-def fill_noise(noise: ti.template(), e, n, n_single, step_lo, step_hi, key0, key1):
-    """Standard normals of one step for every particle of env e into the local buffer ``noise``
-    (3 per particle: x, y, theta).
+def particle_noise(i, n_single, step_lo, step_hi, key0, key1):
+    """The standard normals (x, y, theta) of particle ``i`` of an env at one step.
 
     Particles ``i < n_single`` (the robots, or all when passive rotation is on) take one Philox
     call each: counter (step, i, 0) under the env's own seed as key (so an env's noise does not
     depend on its index in the batch), words 0-1 -> (x, y), words 2-3 -> theta. The passive
     particles need two normals only, so one call serves the pair of ranks 2k, 2k+1 (rank =
-    i - n_single): counter (step, 2^31 | k, 0), words 0-1 for the even rank, 2-3 for the odd.
-    Filling a thread-local buffer in its own short loop lets the compiler overlap (and
-    vectorise) the independent iterations, which the long per-particle update cannot.
+    i - n_single): counter (step, 2^31 | k, 0), words 0-1 for the even rank, 2-3 for the odd
+    (both compute the call; theta is then unused). ``reference.reference_noise`` is the twin.
     """
-    for i in range(n_single):
-        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, i, 0, key0, key1)
-        gx, gy = normal_pair(w0, w1)
-        g_theta, g_unused = normal_pair(w2, w3)
-        noise[3 * i] = gx
-        noise[3 * i + 1] = gy
-        noise[3 * i + 2] = g_theta
-    for k in range((n - n_single + 1) // 2):
-        pair_index = ti.u32(0x80000000) | ti.cast(k, ti.u32)
-        w0, w1, w2, w3 = philox4x32(step_lo, step_hi, pair_index, 0, key0, key1)
-        ax, ay = normal_pair(w0, w1)
-        bx, by = normal_pair(w2, w3)
-        i = n_single + 2 * k
-        noise[3 * i] = ax
-        noise[3 * i + 1] = ay
-        noise[3 * i + 3] = bx  # the buffer has one spare particle slot at the end
-        noise[3 * i + 4] = by
+    counter = ti.cast(i, ti.u32)
+    rank = i - n_single
+    if i >= n_single:
+        counter = ti.u32(0x80000000) | ti.cast(rank >> 1, ti.u32)
+    w0, w1, w2, w3 = philox4x32(step_lo, step_hi, counter, 0, key0, key1)
+    odd = i >= n_single and (rank & 1) == 1
+    gx, gy = normal_pair(ti.select(odd, w2, w0), ti.select(odd, w3, w1))
+    g_theta, g_unused = normal_pair(w2, w3)
+    return gx, gy, g_theta
 
 
 @ti.func
@@ -302,7 +319,8 @@ def advance_environment(
     reference: F64_3, lookup: F32_3, cache_valid: I32_1,
     n_steps, n_robots, width, height, inv_dx, periodic_x, has_walls, has_grid, epsilon,
     extrapolation, cap_fraction, pushback_fraction, skin, rotate_passive,
-    capacity: ti.template(),
+    capacity: ti.template(), bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon,
+    sense: ti.template(), field: F32_2, field_inv_dx, sensed: F32_2,
 ):
     """All ``n_steps`` steps of environment ``e`` (the body of ``advance_kernel``)."""
     n = position.shape[1]
@@ -332,20 +350,21 @@ def advance_environment(
             e, position, reference, width, height, periodic_x) > skin * skin):
         counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
                                                neighbour_count, reference, skin, width,
-                                               height, periodic_x, counts)
+                                               height, periodic_x, counts, bonds,
+                                               first_bonded, bond_cutoff_sigma)
         counters[e, 2] += 1
     caps = 0
     pushbacks = 0
     n_single = n_robots
     if rotate_passive != 0:
         n_single = n
-    noise = ti.Vector.zero(ti.f32, 3 * (capacity + 1))
     pair = ti.Vector.zero(ti.f32, 2 * capacity)
+    sampled = ti.Vector.zero(ti.f32, 3 * capacity)
     for s in range(n_steps):
         step_lo, step_hi = split_u64(first_step + s)
-        fill_noise(noise, e, n, n_single, step_lo, step_hi, key0, key1)
         accumulate_pair_forces(e, position, params, neighbours, neighbour_count, pair,
-                               width, height, periodic_x, epsilon, extrapolation)
+                               width, height, periodic_x, epsilon, extrapolation, bonds,
+                               first_bonded, bond_cutoff_sigma, bond_epsilon)
         for i in range(n):
             x = position[e, i, 0]
             y = position[e, i, 1]
@@ -354,12 +373,12 @@ def advance_environment(
             action = 3
             if i < n_robots:
                 action = actions[e, i]
+            gx, gy, g_theta = particle_noise(i, n_single, step_lo, step_hi, key0, key1)
             x, y, theta, capped = euler_maruyama_step(
                 x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
                 pair[2 * i] + cached[4 * i], pair[2 * i + 1] + cached[4 * i + 1],
                 cached[4 * i + 2], cached[4 * i + 3], i < n_robots, action, swim_step,
-                turn_step, flow_step, i < n_single, cap_fraction, noise[3 * i],
-                noise[3 * i + 1], noise[3 * i + 2])
+                turn_step, flow_step, i < n_single, cap_fraction, gx, gy, g_theta)
             caps += capped
             y, crossed = wrap(y, height)
             if periodic_x != 0:
@@ -370,14 +389,32 @@ def advance_environment(
             if crossed != 0:
                 image[e, i] += crossed
         largest = ti.cast(0.0, ti.f64)
+        if has_grid != 0:
+            # a short loop of independent grid reads (distance and flow at the new positions):
+            # the CPU overlaps many particles' loads here, which the long loop below cannot
+            for i in range(n):
+                d0, ux0, uy0 = sample_packed(grid, ti.cast(position[e, i, 0], ti.f32),
+                                             ti.cast(position[e, i, 1], ti.f32), inv_dx,
+                                             periodic_x)
+                sampled[3 * i] = d0
+                sampled[3 * i + 1] = ux0
+                sampled[3 * i + 2] = uy0
         for i in range(n):
             x = position[e, i, 0]
             y = position[e, i, 1]
             if has_grid != 0:
                 radius = params[e, i, 0]
-                d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                    x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                    extrapolation)
+                d = sampled[3 * i]
+                nx = 0.0
+                ny = 0.0
+                fx = 0.0
+                fy = 0.0
+                ux = sampled[3 * i + 1]
+                uy = sampled[3 * i + 2]
+                if has_walls != 0 and d < radius:  # within reach of the wall: the full lookup
+                    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                        x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                        extrapolation)
                 if has_walls != 0 and d < pushback_fraction * radius:
                     # fallback: move the centre back out along the normal, and count it
                     out = pushback_fraction * radius - d
@@ -401,7 +438,8 @@ def advance_environment(
         if 4.0 * largest > skin * skin:
             counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
                                                    neighbour_count, reference, skin, width,
-                                                   height, periodic_x, counts)
+                                                   height, periodic_x, counts, bonds,
+                                                   first_bonded, bond_cutoff_sigma)
             counters[e, 2] += 1
     for i in range(n):
         for c in ti.static(range(4)):
@@ -411,6 +449,11 @@ def advance_environment(
     step[e] = first_step + n_steps
     for i in range(n):
         y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * height + position[e, i, 1]
+    if ti.static(sense):
+        for r in range(n_robots):  # as sample_robots_kernel, without a launch of its own
+            sensed[e, r] = sample_scalar(field, ti.cast(position[e, r, 0], ti.f32),
+                                         ti.cast(position[e, r, 1], ti.f32), field_inv_dx,
+                                         periodic_x)
 
 
 @ti.kernel
@@ -423,7 +466,9 @@ def advance_kernel(
     periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
     extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
     rotate_passive: ti.i32, capacity: ti.template(), block: ti.template(),
-    spread: ti.template(),
+    spread: ti.template(), bonds: ti.template(), first_bonded: ti.i32,
+    bond_cutoff_sigma: ti.f32, bond_epsilon: ti.f32, sense: ti.template(), field: F32_2,
+    field_inv_dx: ti.f32, sensed: F32_2,
 ):
     """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch).
 
@@ -439,6 +484,12 @@ def advance_kernel(
     particles, where one long loop body with global stores is latency-bound (measured 1.7x).
     The cached lookups are kept in ``lookup`` between calls, so results do not depend on how
     the steps are split into calls. ``force`` is unused (kept for the layout of the arguments).
+    ``bonds`` (compile-time) switches the blockage bonds on: pairs of particles >=
+    ``first_bonded`` interact by the Lennard-Jones bond (cutoff ``bond_cutoff_sigma`` sigma,
+    depth ``bond_epsilon`` kT); without blockages the kernel compiles exactly as before.
+    ``sense`` (compile-time): afterwards sample the chemical ``field`` at the robots into
+    ``sensed [E, n_robots]`` (what ``sample_robots_kernel`` computes), saving a launch per
+    decision.
     """
     ti.loop_config(block_dim=block, block_dim_adaptive=False)
     for task in range(position.shape[0] * spread):
@@ -448,7 +499,8 @@ def advance_kernel(
                 actions, seed, step, counters, grid, normal, neighbours, neighbour_count,
                 reference, lookup, cache_valid, n_steps, n_robots, width, height, inv_dx,
                 periodic_x, has_walls, has_grid, epsilon, extrapolation, cap_fraction,
-                pushback_fraction, skin, rotate_passive, capacity)
+                pushback_fraction, skin, rotate_passive, capacity, bonds, first_bonded,
+                bond_cutoff_sigma, bond_epsilon, sense, field, field_inv_dx, sensed)
 
 
 @ti.kernel
@@ -458,7 +510,7 @@ def place_kernel(
     neighbour_count: I32_2, cache_valid: I32_1, n_robots: ti.i32, width: ti.f64,
     height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f64, robot_y_max: ti.f64,
-    max_attempts: ti.i32, block: ti.template(), spread: ti.template(),
+    max_attempts: ti.i32, block: ti.template(), spread: ti.template(), first_fixed: ti.i32,
 ):
     """Overlap-free random placement (rejection sampling) of the selected environments.
 
@@ -468,7 +520,8 @@ def place_kernel(
     The draws are Philox words keyed by (seed, placement stream) with counter
     (attempt, reset count, particle, 0): an env's start depends on its seed, not its index.
     ``failures[e]`` counts particles that found no spot. ``block``, ``spread``: as in
-    ``advance_kernel``.
+    ``advance_kernel``. Particles ``>= first_fixed`` (n: none) keep the positions the caller
+    wrote (the blockages' fixed start) and the others are placed clear of them too.
     """
     ti.loop_config(block_dim=block, block_dim_adaptive=False)
     for task in range(position.shape[0] * spread):
@@ -479,7 +532,7 @@ def place_kernel(
             key1 = key1 ^ ti.u32(STREAM_PLACEMENT)
             episode, _ = split_u64(reset_count[e])
             missing = 0
-            for i in range(n):
+            for i in range(first_fixed):
                 radius = params[e, i, 0]
                 y_low = ti.cast(0.0, ti.f64)
                 y_span = height
@@ -509,6 +562,14 @@ def place_kernel(
                                 ok = 0
                                 break
                     if ok != 0:
+                        for j in range(first_fixed, n):
+                            dx = minimum_image(position[e, j, 0] - x, width, periodic_x)
+                            dy = minimum_image(position[e, j, 1] - y, height, 1)
+                            reach = radius + params[e, j, 0]
+                            if dx * dx + dy * dy < reach * reach:
+                                ok = 0
+                                break
+                    if ok != 0:
                         position[e, i, 0] = x
                         position[e, i, 1] = y
                         orientation[e, i] = _TWO_PI * ti.cast(uniform_open(w2), ti.f64)
@@ -518,6 +579,9 @@ def place_kernel(
                     missing += 1
                     position[e, i, 0] = -1.0e6  # parked far outside: reported as a failure
                     position[e, i, 1] = 0.0
+                image[e, i] = 0
+                y_unwrapped[e, i] = position[e, i, 1]
+            for i in range(first_fixed, n):
                 image[e, i] = 0
                 y_unwrapped[e, i] = position[e, i, 1]
             failures[e] = missing

@@ -12,7 +12,9 @@ engine:
   squares of side dx; the domain's x edges are walls; periodic in y), by brute force over the
   wall pixels (meant for the small systems of the tests);
 * the flow by bilinear interpolation of the cell-centred velocity grid (``scipy.ndimage``);
-* the WCA pair and wall forces from the potential's closed form.
+* the WCA pair and wall forces from the potential's closed form, and between two blockages
+  (the last ``n_blockages`` particles) the Lennard-Jones bond -dV/dr, cut at
+  ``bond_cutoff_sigma`` sigma.
 
 Pairs are summed over all particles (minimum image) instead of neighbour lists.
 
@@ -78,6 +80,9 @@ class StepInputs:
     cap_fraction: float
     pushback_fraction: float
     rotate_passive: bool
+    first_bonded: int = 2**62  # particles >= this index are blockages (default: none)
+    bond_epsilon: float = 0.0  # LJ bond depth (kT)
+    bond_cutoff_sigma: float = 2.5  # LJ bond cutoff in sigma
 
 
 def _per_env(value: Any, n_envs: int, default: float) -> np.ndarray:
@@ -113,6 +118,10 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
              else np.broadcast_to(np.asarray(seed, dtype=np.int64), (n_envs,)).copy())
     radius = np.full((n_envs, n), float(config.rbc_radius_um))
     radius[:, :robots] = radius_env[:, None]
+    blockages = int(getattr(config, "n_blockages", 0))
+    first_bonded = n - blockages
+    if blockages:
+        radius[:, first_bonded:] = float(config.blockage_radius_um)
     # Stokes–Einstein in SI units, then µm: D_t = kT / (6 pi mu a), D_r = kT / (8 pi mu a^3)
     kt = BOLTZMANN_J_PER_K * float(config.temperature_k)
     radius_m = radius * 1e-6
@@ -151,7 +160,9 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
         extrapolation=float(config.force_extrapolation_fraction),
         cap_fraction=float(config.displacement_cap_fraction),
         pushback_fraction=float(config.wall_pushback_fraction),
-        rotate_passive=bool(config.rbc_rotational_diffusion))
+        rotate_passive=bool(config.rbc_rotational_diffusion), first_bonded=first_bonded,
+        bond_epsilon=float(getattr(config, "bond_epsilon_kt", 0.0)),
+        bond_cutoff_sigma=float(getattr(config, "bond_cutoff_sigma", 2.5)))
 
 
 def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robots: int,
@@ -208,6 +219,19 @@ def wca_force(r: np.ndarray, cutoff: np.ndarray, epsilon: float, hold: float) ->
         ratio6 = (sigma / r_eff) ** 6
         force = 24.0 * epsilon * (2.0 * ratio6 ** 2 - ratio6) / r_eff
     return np.where(r < cutoff, force, 0.0)
+
+
+def lennard_jones_force(r: np.ndarray, contact: np.ndarray, cutoff_sigma: float,
+                        epsilon: float, hold: float) -> np.ndarray:
+    """Signed radial force -dV/dr (kT/µm, positive = repulsive) of the Lennard-Jones bond
+    V = 4 eps [(s/r)^12 - (s/r)^6] (+ a constant), s = contact 2^(-1/6), zero from
+    cutoff_sigma s on, held at its value at ``hold`` s below that."""
+    sigma = np.asarray(contact, dtype=np.float64) / 2.0 ** (1.0 / 6.0)
+    r_eff = np.maximum(r, hold * sigma)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        ratio6 = (sigma / r_eff) ** 6
+        force = 24.0 * epsilon * (2.0 * ratio6 ** 2 - ratio6) / r_eff
+    return np.where(r < cutoff_sigma * sigma, force, 0.0)
 
 
 def _nearest_on_squares(px: np.ndarray, py: np.ndarray, cells: np.ndarray, dx: float,
@@ -295,6 +319,12 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
     r = np.hypot(dx, dy)
     cutoff = radius[:, :, None] + radius[:, None, :]
     magnitude = wca_force(r, cutoff, s.epsilon, s.extrapolation)
+    if s.first_bonded < n:
+        bonded = np.zeros((n, n), dtype=bool)
+        bonded[s.first_bonded:, s.first_bonded:] = True
+        bond = lennard_jones_force(r, cutoff, s.bond_cutoff_sigma, s.bond_epsilon,
+                                   s.extrapolation)
+        magnitude = np.where(bonded[None], bond, magnitude)
     off_diagonal = ~np.eye(n, dtype=bool)[None]
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(off_diagonal & (r > 0), magnitude / r, 0.0)

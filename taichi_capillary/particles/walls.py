@@ -7,9 +7,10 @@ the Euclidean distance transform. The mask is wrap-padded in y (periodic seam) a
 wall in x (the domain edges are walls). The normal is the normalised gradient of a Gaussian-smoothed
 copy of ``d`` (smoothing of 1-1.5 px cuts the staircase error of the raw gradient several-fold).
 
-Grids are cell-centred ``[j, i]`` like ``taichi_capillary.sampling``: periodic in y, and either
-clamped in x (walled domains) or periodic in x (the open box). ``grid_stencil`` reproduces the
-stencil of ``sampling.periodic_y_stencil`` for the clamped case (tested against its NumPy twin).
+Grids are cell-centred ``[j, i]`` and sampled by the project's one sampler,
+``taichi_capillary.sampling`` (its ``grid_stencil`` and its NumPy twin
+``bilinear_periodic_y_numpy``, here also as ``sample_grid_numpy``): periodic in y, and either
+clamped in x (walled domains) or periodic in x (the open box).
 
 The kernels read one packed grid ``[ny, nx, 4]`` = (signed distance µm, flow u_x, flow u_y, 0), so
 one stencil serves the wall test and the flow, and a separate ``[ny, nx, 2]`` normal grid that is
@@ -21,6 +22,8 @@ only touched near walls; the interpolated normal is rescaled to unit length
 import numpy as np
 import taichi as ti
 from scipy import ndimage
+
+from taichi_capillary.sampling import bilinear_periodic_y_numpy, grid_stencil
 
 FAR_FROM_WALL_UM = 1.0e6
 """Signed distance used where there are no walls (open box)."""
@@ -97,40 +100,6 @@ def packed_grids(
 
 
 @ti.func
-def _axis_stencil(coordinate, inv_dx, n, periodic):
-    """Lower index, upper index and weight of the upper one along one axis (branch-free).
-
-    On a periodic axis the coordinate must be wrapped into [0, n dx): then s = x/dx - 1/2 is
-    >= -1/2, so floor(s) = int(s + 1) - 1, and the indices wrap by one compare each (no integer
-    division). On a bounded axis the coordinate is clamped to the outer cell centres.
-    """
-    s = coordinate * inv_dx - 0.5
-    s_clamped = ti.min(ti.max(s, 0.0), n - 1.0)
-    low_periodic = ti.cast(s + 1.0, ti.i32) - 1
-    low_clamped = ti.min(ti.cast(s_clamped, ti.i32), ti.max(n - 2, 0))
-    is_periodic = periodic != 0
-    low = ti.select(is_periodic, low_periodic, low_clamped)
-    weight = ti.select(is_periodic, s, s_clamped) - low
-    high = low + 1
-    low = ti.select(low < 0, low + n, low)
-    high = ti.select(high >= n, high - n, high)
-    return low, high, weight
-
-
-@ti.func
-def grid_stencil(x_um, y_um, inv_dx, nx, ny, periodic_x):
-    """Bilinear stencil ``(i0, i1, j0, j1, t_x, t_y)`` of a cell-centred grid at (x_um, y_um).
-
-    y is periodic; x is clamped to the outer cell centres unless ``periodic_x`` is nonzero.
-    Positions must be wrapped (y in [0, H), and x in [0, W) when periodic); the stencil is
-    that of ``taichi_capillary.sampling`` for wrapped positions.
-    """
-    i0, i1, t_x = _axis_stencil(x_um, inv_dx, nx, periodic_x)
-    j0, j1, t_y = _axis_stencil(y_um, inv_dx, ny, 1)
-    return i0, i1, j0, j1, t_x, t_y
-
-
-@ti.func
 def unit_normal(nx, ny):
     """(nx, ny) rescaled to unit length; unchanged when shorter than the threshold
     ``NORMAL_MIN_LENGTH_SQ`` (no direction to keep)."""
@@ -204,36 +173,9 @@ def sample_scalar(grid: ti.template(), x_um, y_um, inv_dx, periodic_x):
     return (1.0 - t_y) * bottom + t_y * top
 
 
-def sample_grid_numpy(grid: np.ndarray, x_um, y_um, dx_um: float, periodic_x: bool):
-    """NumPy twin of the lookups: ``grid`` ``[ny, nx]`` or ``[ny, nx, C]``, float64 result."""
-    values = np.asarray(grid, dtype=np.float64)
-    ny, nx = values.shape[:2]
-    x, y = np.broadcast_arrays(np.asarray(x_um, np.float64), np.asarray(y_um, np.float64))
-    height = ny * dx_um
-    y = y - height * np.floor(y / height)
-    s_y = y / dx_um - 0.5
-    j_floor = np.floor(s_y)
-    t_y = s_y - j_floor
-    j0 = np.mod(j_floor.astype(np.int64), ny)
-    j1 = np.mod(j0 + 1, ny)
-    if periodic_x:
-        width = nx * dx_um
-        x = x - width * np.floor(x / width)
-        s_x = x / dx_um - 0.5
-        i_floor = np.floor(s_x)
-        t_x = s_x - i_floor
-        i0 = np.mod(i_floor.astype(np.int64), nx)
-        i1 = np.mod(i0 + 1, nx)
-    else:
-        s_x = np.clip(x / dx_um - 0.5, 0.0, nx - 1.0)
-        i0 = np.minimum(np.floor(s_x).astype(np.int64), max(nx - 2, 0))
-        i1 = np.minimum(i0 + 1, nx - 1)
-        t_x = s_x - i0
-    if values.ndim == 3:
-        t_x, t_y = t_x[..., None], t_y[..., None]
-    bottom = (1.0 - t_x) * values[j0, i0] + t_x * values[j0, i1]
-    top = (1.0 - t_x) * values[j1, i0] + t_x * values[j1, i1]
-    return (1.0 - t_y) * bottom + t_y * top
+sample_grid_numpy = bilinear_periodic_y_numpy
+"""The lookups' NumPy twin: ``sample_grid_numpy(grid, x_um, y_um, dx_um, periodic_x)`` is the
+shared ``sampling.bilinear_periodic_y_numpy`` (float64 result)."""
 
 
 def sample_normal_numpy(normal: np.ndarray, x_um, y_um, dx_um: float, periodic_x: bool):
