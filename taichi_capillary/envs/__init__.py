@@ -2,13 +2,18 @@
 
 ``ChemotaxisEnv`` is the batched core (Gymnasium vector-env semantics, torch tensors shaped
 [envs, robots, ...]); ``ChemotaxisParallelEnv`` (PettingZoo) and ``ChemotaxisGymEnv``
-(Gymnasium, one robot) are adapters for other RL code. The adapters import their frameworks
-lazily, so the core needs neither.
+(Gymnasium, one robot) are adapters for other RL code; ``ChemotaxisVectorEnv`` is a
+Gymnasium ``VectorEnv`` with one robot per sub-environment over the batched engine. The adapters
+import their frameworks lazily, so the core needs neither. ``Action`` names the four actions;
+``factory.make_env`` / ``make_engine`` build the core (and its particle engine) for a scene.
 """
 
-from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv
+from taichi_capillary.envs.chemotaxis import Action, ChemotaxisConfig, ChemotaxisEnv
+from taichi_capillary.envs.factory import engine_factory, make_engine, make_env
 
-__all__ = ["ChemotaxisConfig", "ChemotaxisEnv", "ChemotaxisGymEnv", "ChemotaxisParallelEnv"]
+__all__ = ["Action", "ChemotaxisConfig", "ChemotaxisEnv", "ChemotaxisGymEnv",
+           "ChemotaxisParallelEnv", "ChemotaxisVectorEnv", "engine_factory", "make_engine",
+           "make_env"]
 
 
 def __getattr__(name: str):
@@ -16,4 +21,8 @@ def __getattr__(name: str):
         from taichi_capillary.envs import adapters
 
         return getattr(adapters, name)
+    if name == "ChemotaxisVectorEnv":
+        from taichi_capillary.envs import vector
+
+        return vector.ChemotaxisVectorEnv
     raise AttributeError(name)
