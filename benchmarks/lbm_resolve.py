@@ -10,6 +10,9 @@ a radius from every wall, so each disc lies in a vessel) the changed mask is sol
 - warm: from the free flow (``lbm.resolve_steady``), the same rule;
 - cold + RRE and warm + RRE: the same, with ``extrapolation_depth = --depth``;
 - warm + RRE + cut-flux rule: stopped when the mean cut flux has settled to ``--flux-tol``;
+- two-grid (plain, + RRE, + RRE + cut flux): the changed mask and the free one also on a 2x
+  coarser lattice (``lbm.twogrid``: nu / 4, depth / 2, same force), the coarse change of u and
+  rho prolongated onto the fine free state as the start (coarse re-solve included in the time);
 
 and a tight reference (warm + RRE, tolerance 1e-10). Second scenario, the small change of an
 unblocking study: from that converged flow with robots, every robot moves by ``--move`` lattice
@@ -25,7 +28,7 @@ re-solves of the first scenario with RRE and with plain stepping: steps and the 
 the configurations, in units of t.
 
 Usage: python benchmarks/lbm_resolve.py [--configs 4] [--radii 1.5 2.25 3.0] [--move 1 2.5]
-       [--depth 16] [--threads 2] [--quick]
+       [--depth 16] [--threads 2] [--skip-rules] [--quick]
 Timings are wall times of whole solves (compile excluded by a warm-up solve), nothing is a test.
 
 Measured 2026-12-16 (2 threads, load 2.2), time against the plain cold solve, median (range) over
@@ -39,6 +42,19 @@ Measured 2026-12-16 (2 threads, load 2.2), time against the plain cold solve, me
     stopping rules, flux error / t (max over configurations): plain stepping, cut flux 1.07
         (t = 1e-3) and 0.93 (1e-4) against 5.3 and 5.4 for the default rule at the same t;
         with RRE 1.5, 0.71, 1.86 (t = 1e-3, 1e-4, 1e-5) against 1.6, 0.83, 3.5.
+
+Two-grid starts, measured 2026-12-16 (``--configs 2 --move --skip-rules``, 2 threads at load
+13.6, so the times are rough; steps are exact), against the plain cold solve (median of 2):
+coarse free flow 2500 steps against 9400 fine (3.8x fewer; with nu kept and the force scaled
+instead it took 9700: the global pressure mode diffuses with D = c_s^2 / k per step, which
+that scaling leaves unchanged over the same network in steps). Fine steps: two-grid 0.66
+(warm 0.94), two-grid + RRE 0.22 (warm + RRE 0.27), two-grid + RRE + cut flux 0.15 (warm + RRE
++ cut flux 0.21, flux error <= 1.1e-4 against <= 7.1e-5). Against the warm start at the same
+rule, the coarse correction saves 18-29 % of the fine steps but not time (1.12-1.25x): the
+coarse re-solve itself needs 2000-3000 coarse steps, because the slow mode after robots enter
+is the pressure equilibration across the high-resistance plugs, which the coarse lattice has
+too, and the coarse leak differs from the fine one by up to 3 % (0.851 against 0.821), which
+the fine finish must still relax.
 """
 
 from __future__ import annotations
@@ -89,11 +105,20 @@ def moved_mask(mask: np.ndarray, discs, shift_lu: float, rng) -> np.ndarray:
     return out
 
 
-def run_variants(lbm, variants: dict, previous, new_mask, tight, rows: dict) -> None:
-    """Solve ``new_mask`` with each variant (warm ones from ``previous``), print, collect."""
+def run_variants(lbm, variants: dict, previous, new_mask, tight, rows: dict,
+                 coarse_previous=None) -> None:
+    """Solve ``new_mask`` with each variant (warm ones from ``previous``; "two-grid" ones from
+    ``previous`` corrected by a coarse re-solve from ``coarse_previous``), print, collect."""
+    from lbm.twogrid import coarse_settings, resolve_steady_batch_two_grid
+
     scale = np.abs(tight.velocity).max()
     for name, (warm, config) in variants.items():
-        if warm:
+        if warm == "two-grid":
+            (result,), seconds = timed(
+                lambda c=config: resolve_steady_batch_two_grid(
+                    previous, coarse_previous, new_mask[None], c,
+                    coarse_config=coarse_settings(c))[0])
+        elif warm:
             result, seconds = timed(lbm.resolve_steady, previous, new_mask, config)
         else:
             result, seconds = timed(lbm.solve_steady, new_mask, config)
@@ -118,6 +143,12 @@ def summarise(rows: dict, title: str) -> None:
     if "cold + RRE" in rows and reference != "cold + RRE":
         ratio = np.array(rows["warm + RRE"])[:, 0] / np.array(rows["cold + RRE"])[:, 0]
         print(f"  warm + RRE vs cold + RRE (the warm start alone): time {spread(ratio)}")
+    for two_grid, warm in (("two-grid", "warm"), ("two-grid + RRE", "warm + RRE"),
+                           ("two-grid + RRE + cut flux", "warm + RRE + cut flux")):
+        if two_grid in rows and warm in rows:
+            a, b = np.array(rows[two_grid]), np.array(rows[warm])
+            print(f"  {two_grid} vs {warm} (the coarse correction alone): time "
+                  f"{spread(a[:, 0] / b[:, 0])}, fine steps {spread(a[:, 1] / b[:, 1])}")
 
 
 def timed(solve, *args):
@@ -143,6 +174,8 @@ def main() -> None:
     parser.add_argument("--flux-tol", type=float, default=1e-4, help="cut-flux tolerance")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=18)
+    parser.add_argument("--skip-rules", action="store_true",
+                        help="leave out the table of stopping rules at several tolerances")
     parser.add_argument("--quick", action="store_true",
                         help="two configurations, no plain cold/warm solves")
     args = parser.parse_args()
@@ -169,15 +202,24 @@ def main() -> None:
     print(f"free flow from rest: {free.steps} steps, {free_s:.1f} s, mean flux "
           f"{free.mean_flux:.6e}")
 
+    from lbm.twogrid import coarse_settings, coarsen_mask
+
+    coarse_free, coarse_s = timed(lambda: lbm.solve_steady(
+        coarsen_mask(mask), coarse_settings(base), keep_populations=True))
+    print(f"coarse (2x) free flow from rest: {coarse_free.steps} steps, {coarse_s:.1f} s "
+          "(once per bed, like the fine free flow)")
     variants = {"warm + RRE": (True, rre), "cold + RRE": (False, rre),
                 "warm + RRE + cut flux": (True, flux_rule)}
     if not args.quick:
         variants = {"cold": (False, base), "warm": (True, base), **variants}
-    moved_variants = variants
+    moved_variants = dict(variants)
+    variants.update({"two-grid": ("two-grid", base), "two-grid + RRE": ("two-grid", rre),
+                     "two-grid + RRE + cut flux": ("two-grid", flux_rule)})
     entered, moved = {}, {}
     rule_cases = [(stepping, rule, t) for stepping, tolerances in
                   (("RRE", (1e-3, 1e-4, 1e-5)), ("plain", (1e-3, 1e-4)))
-                  for t in tolerances for rule in ("cut_flux", "velocity_and_flux")]
+                  for t in tolerances for rule in ("cut_flux", "velocity_and_flux")
+                  if not args.skip_rules]
     rule_rows = {case: [] for case in rule_cases}
     rng = np.random.default_rng(args.seed + 1)
     for k, (new_mask, discs) in enumerate(robot_masks(mask, args.radii, dx_um, configs,
@@ -187,7 +229,7 @@ def main() -> None:
         print(f"configuration {k}: discs (j, i, r_lu) {discs}; {int(mask.sum() - new_mask.sum())}"
               f" cells blocked; leak rate Q/Q_free = {tight.mean_flux / free.mean_flux:.4f} "
               f"(tight: {tight.steps} steps)")
-        run_variants(lbm, variants, free, new_mask, tight, entered)
+        run_variants(lbm, variants, free, new_mask, tight, entered, coarse_free)
         for (stepping, rule, t), found in rule_rows.items():
             config = (rre if stepping == "RRE" else base).replace(stop_rule=rule,
                                                                   flux_tolerance=t, tolerance=t)
@@ -205,8 +247,9 @@ def main() -> None:
     summarise(entered, f"robots entering the free flow, {configs} configurations")
     for shift, rows in moved.items():
         summarise(rows, f"robots moved by {shift} lu from their converged flow")
-    print("\nstopping rules on the warm re-solves of the first scenario: steps and flux error / "
-          "tolerance, median (range)")
+    if rule_rows:
+        print("\nstopping rules on the warm re-solves of the first scenario: steps and flux "
+              "error / tolerance, median (range)")
     for (stepping, rule, t), found in rule_rows.items():
         values = np.array(found, dtype=np.float64)
         print(f"  {stepping:<5} t = {t:.0e} {rule:<18} steps {spread(values[:, 0])}, error/t "

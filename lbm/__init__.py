@@ -4,13 +4,16 @@ Knows masks and fields only: nothing here imports ``taichi_capillary`` or ``rl``
 TRT collision (magic parameter 3/16), Guo forcing, half-way bounce-back walls, periodic in y,
 optional linear depth friction, float32 or float64, Taichi CPU or CUDA. Only fluid cells are
 stored, several steps run per kernel launch, and several same-size masks can be advanced in one
-launch (``BatchedLattice``). Warm re-solves after a change of the mask: ``lbm.resolve``.
+launch (``BatchedLattice``). Warm re-solves after a change of the mask: ``lbm.resolve``;
+solid discs (robots, blockages) rasterised into a mask: ``lbm.obstacles``; warm starts
+corrected by a re-solve on a 2x coarser lattice: ``lbm.twogrid``.
 Taichi must be initialised by the caller before a lattice is built.
 """
 
 from lbm.batch import BatchedLattice, Measures
 from lbm.config import SolverConfig
 from lbm.lattice import Topology, build_topology, depth_friction_lu, trt_rates
+from lbm.obstacles import add_discs, solid_discs
 from lbm.resolve import (
     periodic_components,
     resolve_steady,
@@ -25,6 +28,7 @@ __all__ = [
     "SolverConfig",
     "SteadyFlow",
     "Topology",
+    "add_discs",
     "build_topology",
     "depth_friction_lu",
     "periodic_components",
@@ -32,6 +36,7 @@ __all__ = [
     "resolve_steady_batch",
     "run_to_steady",
     "solve_steady",
+    "solid_discs",
     "solve_steady_batch",
     "transfer_populations",
     "trt_rates",

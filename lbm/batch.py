@@ -17,7 +17,7 @@ import torch
 
 from lbm import kernels, storage
 from lbm.config import SolverConfig
-from lbm.lattice import Topology, build_topology
+from lbm.lattice import VELOCITY_X, Topology, build_topology
 
 _TORCH_DTYPE = {"f32": torch.float32, "f64": torch.float64}
 _TAICHI_DTYPE = {"f32": ti.f32, "f64": ti.f64}
@@ -264,3 +264,28 @@ class BatchedLattice:
         ny = topo.shape[0]
         flux = np.bincount(cut, weights=sign * values[index], minlength=self.batch_size * ny)
         return flux.reshape(self.batch_size, ny)
+
+    def cut_flux_by_column(self, cut_row: int) -> np.ndarray:
+        """[B, nx]: the flux through the cut between rows ``cut_row`` and ``cut_row + 1``
+        (mod ny), +y positive, split by column: each crossing link counts at the column of its
+        end in row ``cut_row``. Summed over the columns it is ``flux_per_row()[:, cut_row]``.
+        """
+        topo = self.topology
+        ny, nx = topo.shape
+        if not 0 <= cut_row < ny:
+            raise ValueError(f"cut_row {cut_row} is outside the {ny} rows of the mask")
+        links = getattr(self, "_column_links", {}).get(cut_row)
+        if links is None:
+            index, cut, sign = topo.flux_links()
+            chosen = (cut % ny) == cut_row
+            index, sign = index[chosen], sign[chosen]
+            direction, cell = np.divmod(index, topo.n_cells)
+            step_x = np.asarray(VELOCITY_X)[direction]
+            column = topo.column[cell] + np.where(sign > 0, 0, step_x)
+            slot = topo.batch[cell].astype(np.int64) * nx + column
+            links = (index, sign, slot)
+            self._column_links = {**getattr(self, "_column_links", {}), cut_row: links}
+        index, sign, slot = links
+        values = self.populations().reshape(-1)
+        flux = np.bincount(slot, weights=sign * values[index], minlength=self.batch_size * nx)
+        return flux.reshape(self.batch_size, nx)

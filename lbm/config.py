@@ -53,6 +53,14 @@ class SolverConfig:
     cut_row: int | None = None
     """Cut between rows ``cut_row`` and ``cut_row + 1`` watched by the "cut_flux" rule; None: the
     mean flux over all cuts (equal to every cut's flux at steady state)."""
+    reference_flux: float | None = None
+    """"cut_flux" rule only: judge the flux change against max(|Q|, reference_flux) instead of
+    |Q| (e.g. the free flux of a leak study, so that a cut that closes completely, Q -> 0, is
+    judged by its error relative to the healthy flux). None: against |Q|."""
+    reference_velocity_norm: float | None = None
+    """"cut_flux" rule only: judge ||u(t) - u(t - window)|| against max(||u||, this) (the L2 norm
+    over fluid cells, e.g. of the free flow); without it a network that closes completely,
+    u -> 0, never meets the relative velocity test. None: against ||u||."""
     extrapolation_depth: int = 0
     """0: plain time stepping. n >= 2: every n windows, replace the state by the reduced-rank
     extrapolation (RRE) of the last n + 1 window-end states, the combination with weights
@@ -88,6 +96,10 @@ class SolverConfig:
             (self.cut_row is None or (isinstance(self.cut_row, int) and self.cut_row >= 0),
              f"cut_row must be None (mean over all cuts) or a row index >= 0, "
              f"got {self.cut_row!r}"),
+            (self.reference_flux is None or self.reference_flux > 0,
+             f"reference_flux must be > 0 or None, got {self.reference_flux!r}"),
+            (self.reference_velocity_norm is None or self.reference_velocity_norm > 0,
+             f"reference_velocity_norm must be > 0 or None, got {self.reference_velocity_norm!r}"),
             (isinstance(self.extrapolation_depth, int)
              and (self.extrapolation_depth == 0 or 2 <= self.extrapolation_depth <= 64),
              f"extrapolation_depth must be 0 (off) or an integer in 2..64, "

@@ -9,7 +9,9 @@ Stopping rules (per lattice, every ``check_interval_steps``; ``SolverConfig.stop
   error |dQ| / |Q| * max(1, r / (1 - r)), r the ratio of its last two window changes, and the
   velocity change ||u(t) - u(t - window)|| / ||u(t)|| are both below ``flux_tolerance`` at two
   consecutive checks (the second condition keeps a chance small change in a fast transient, as
-  after an extrapolation, from stopping the solve).
+  after an extrapolation, from stopping the solve). With ``reference_flux`` and
+  ``reference_velocity_norm`` the denominators are max(|Q|, reference) and max(||u||,
+  reference), so a flow that stops altogether (a network closed by solids) also settles.
 
 The first window is shortened so that the last check always closes on the final step: with a
 zero tolerance a solve runs exactly ``max_steps`` steps and its residual covers the last full
@@ -64,6 +66,10 @@ class SteadyFlow:
     nan before two equal windows."""
     extrapolations: int = 0
     """How many times the state was replaced by its extrapolation."""
+    cut_flux_per_column: np.ndarray | None = None
+    """float64 [nx]: the flux through the watched cut (``SolverConfig.cut_row``) split by
+    column, each link at the column of its end in row ``cut_row`` (two-step mean); None when no
+    cut is watched. Sums of runs of columns give the flux of each vessel the cut crosses."""
     populations: np.ndarray | None = None
     """float64 [9, ny, nx] shifted post-collision populations after ``steps`` (zero in walls)
     when the solve was asked to keep them (``keep_populations=True``): the start of a warm
@@ -106,8 +112,10 @@ class FluxSettling:
     which the estimate and the velocity change were both below the tolerance.
     """
 
-    def __init__(self, batch_size: int, tolerance: float) -> None:
+    def __init__(self, batch_size: int, tolerance: float,
+                 reference_flux: float | None = None) -> None:
         self.tolerance = tolerance
+        self.reference_flux = 0.0 if reference_flux is None else abs(float(reference_flux))
         self.flux = np.full(batch_size, np.nan)
         self.change = np.full(batch_size, np.nan)
         self.estimate = np.full(batch_size, np.nan)
@@ -128,7 +136,7 @@ class FluxSettling:
         change = flux - self.flux
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = change / self.change if equal_window else np.full(change.shape, np.nan)
-            relative = np.abs(change) / np.abs(flux)
+            relative = np.abs(change) / np.maximum(np.abs(flux), self.reference_flux)
             tail = np.where(np.abs(ratio) < 1, np.maximum(1.0, ratio / (1.0 - ratio)), np.inf)
             estimate = np.where(np.isfinite(ratio), relative * tail, np.inf)
             estimate = np.where(change == 0, 0.0, estimate)
@@ -147,6 +155,14 @@ def _watched_flux(measures: Measures, cut_row: int | None) -> np.ndarray:
     if cut_row is None:
         return measures.flux_per_row.mean(axis=1)
     return measures.flux_per_row[:, cut_row]
+
+
+def _rule_residual(measures: Measures, config: SolverConfig) -> np.ndarray:
+    """The velocity change the "cut_flux" rule judges (see ``reference_velocity_norm``)."""
+    if config.reference_velocity_norm is None:
+        return measures.residual
+    scale = np.maximum(measures.norm_squared, config.reference_velocity_norm**2)
+    return np.sqrt(measures.change_squared / scale)
 
 
 def run_to_steady(
@@ -171,7 +187,7 @@ def run_to_steady(
     flux_rule = config.stop_rule == "cut_flux"
     measures = lattice.measure()  # the reference velocity for the first window
     flux_old = measures.flux_per_row.mean(axis=1)
-    settling = FluxSettling(batch_size, config.flux_tolerance)
+    settling = FluxSettling(batch_size, config.flux_tolerance, config.reference_flux)
     settling.restart(_watched_flux(measures, config.cut_row))
     residual = np.full(batch_size, np.inf)
     flux_change = np.full(batch_size, np.inf)
@@ -194,8 +210,8 @@ def run_to_steady(
         flux = measures.flux_per_row.mean(axis=1)
         flux_change = _relative_change(flux, flux_old)
         flux_old = flux
-        settling.update(_watched_flux(measures, config.cut_row), residual,
-                        this_window == last_window)
+        settling.update(_watched_flux(measures, config.cut_row),
+                        _rule_residual(measures, config), this_window == last_window)
         last_window = this_window
         for b in range(batch_size):
             history[b].append((steps, residual[b], flux_change[b], flux[b]))
@@ -230,9 +246,13 @@ def run_to_steady(
     # the even windows of the stopping rule and different after a warm start.
     density, velocity = lattice.cell_fields()
     flux_rows = lattice.measure().flux_per_row
+    watched = config.cut_row
+    columns = None if watched is None else lattice.cut_flux_by_column(watched)
     lattice.advance(1)
     density_next, velocity_next = lattice.cell_fields()
     flux_rows = (flux_rows + lattice.measure().flux_per_row) / 2
+    if columns is not None:
+        columns = (columns + lattice.cut_flux_by_column(watched)) / 2
     dense_velocity = lattice.to_dense((velocity + velocity_next) / 2)
     dense_density = lattice.to_dense((density + density_next) / 2)
     return [
@@ -243,6 +263,7 @@ def run_to_steady(
             history=np.array(history[b], dtype=np.float64).reshape(-1, 4),
             flux_error_estimate=float(settling.estimate[b]),
             extrapolations=int(extrapolations[b]),
+            cut_flux_per_column=None if columns is None else columns[b],
             populations=None if dense_populations is None else dense_populations[b],
         )
         for b in range(batch_size)

@@ -1,0 +1,2 @@
+"""Applications of trained swarms: multi-source tasks, blocking and unblocking, leak rates
+(SPEC section 8)."""

@@ -1,0 +1,312 @@
+"""Leak rate: the flow through a cut when particles block vessels, relative to the healthy flow.
+
+Rasterisation rule (``lbm.obstacles``): every particle is a solid disc; a lattice cell becomes
+solid when its centre lies within the particle's radius of the particle's centre (minimum image
+in y), and the cell containing the centre is always solid. Solid cells are full walls (half-way
+bounce-back), so a gap narrower than about one cell between two discs is closed.
+
+The flow with the discs is re-solved at the same body force, warm-started from the free flow
+(``lbm.resolve_steady_batch``: many configurations advanced in one launch, reduced-rank
+extrapolation, and the "cut_flux" stopping rule watching the cut). The leak of a vessel is its
+flux through the cut between the row of cells containing ``cut_y_um`` and the next row up,
+divided by its flux in the free flow solved here with the same settings; the total leak is the
+same for the whole cut. The vessels are the fluid runs of that row in the free mask. A
+configuration whose discs change no cell has leak exactly 1 (nothing is solved).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from taichi_capillary.config import require, to_dict
+
+RASTER_RULE = ("solid disc per particle: a cell is solid when its centre lies within the "
+               "particle radius of the particle centre (minimum image in y), and the cell "
+               "containing the centre is always solid; full walls with half-way bounce-back")
+Configuration = tuple[np.ndarray, np.ndarray]
+"""(centres_um [n, 2] as (x, y), radii_um [n]) of the particles of one configuration."""
+
+
+@dataclass(frozen=True)
+class LeakConfig:
+    """How leak rates are measured."""
+
+    cut_y_um: float = 90.0
+    """Height of the cut (µm): the flux crosses the upper face of the row containing it."""
+    flux_tolerance: float = 1e-4
+    """Relative error allowed on the cut flux of each re-solve (``stop_rule = "cut_flux"``)."""
+    free_tolerance: float = 1e-6
+    """Steady-state tolerance of the free (healthy) solve (the default rule of ``lbm``, with
+    the same extrapolation as the re-solves)."""
+    extrapolation_depth: int = 16
+    """Reduced-rank extrapolation depth of the re-solves (0: plain time stepping)."""
+    max_steps: int = 50_000
+    """Step cap per solve; a solve that reaches it is reported with converged = False."""
+    batch_size: int = 8
+    """Configurations advanced together in one batched lattice."""
+
+    def __post_init__(self) -> None:
+        require(np.isfinite(self.cut_y_um), f"cut_y_um must be finite, got {self.cut_y_um}")
+        require(self.flux_tolerance > 0,
+                f"flux_tolerance must be > 0 (e.g. 1e-4), got {self.flux_tolerance}")
+        require(self.free_tolerance > 0,
+                f"free_tolerance must be > 0 (e.g. 1e-6), got {self.free_tolerance}")
+        require(self.extrapolation_depth == 0 or 2 <= self.extrapolation_depth <= 64,
+                f"extrapolation_depth must be 0 or 2..64, got {self.extrapolation_depth}")
+        require(isinstance(self.max_steps, int) and self.max_steps >= 100,
+                f"max_steps must be an integer >= 100, got {self.max_steps!r}")
+        require(isinstance(self.batch_size, int) and self.batch_size >= 1,
+                f"batch_size must be a positive integer, got {self.batch_size!r}")
+
+
+@dataclass(frozen=True)
+class LeakResult:
+    """The leak of one configuration."""
+
+    total: float
+    """Flux through the whole cut / the free flux through it."""
+    branches: tuple[float, ...]
+    """Flux through each vessel of the cut / its free flux (left to right)."""
+    solid_cells: int
+    """Fluid cells of the free mask made solid by the particles."""
+    steps: int
+    """Time steps of the re-solve (0 when nothing changed)."""
+    converged: bool
+    """Whether the re-solve met its stopping rule before the step cap."""
+
+
+class LeakSolver:
+    """Leak rates of particle configurations on one mask (the free flow is solved once).
+
+    Args:
+        mask: uint8 [ny, nx], 1 = fluid (the healthy bed).
+        dx_um: cell size in µm.
+        viscosity_lu, force_lu, depth_lu, precision: the flow's lattice settings.
+        config: cut and solver settings.
+    """
+
+    def __init__(self, mask: np.ndarray, dx_um: float, viscosity_lu: float, force_lu: float,
+                 depth_lu: float | None, precision: str = "f64",
+                 config: LeakConfig | None = None) -> None:
+        import lbm
+
+        self.config = config or LeakConfig()
+        self.mask = (np.asarray(mask) != 0).astype(np.uint8)
+        require(self.mask.ndim == 2, f"mask must be [ny, nx], got shape {self.mask.shape}")
+        self.dx_um = float(dx_um)
+        ny, nx = self.mask.shape
+        self.cut_row = int(np.floor((self.config.cut_y_um % (ny * self.dx_um)) / self.dx_um)) % ny
+        self.branch_columns = _runs(self.mask[self.cut_row])
+        require(len(self.branch_columns) > 0,
+                f"no vessel crosses the cut at y = {self.config.cut_y_um} um (row {self.cut_row});"
+                " choose another --cut-y")
+        common = {"viscosity_lu": float(viscosity_lu), "force_lu": float(force_lu),
+                  "depth_lu": None if depth_lu is None else float(depth_lu),
+                  "precision": precision, "max_steps": self.config.max_steps,
+                  "cut_row": self.cut_row}
+        self.free_settings = lbm.SolverConfig(
+            tolerance=self.config.free_tolerance,
+            extrapolation_depth=self.config.extrapolation_depth, **common)
+        self.free = lbm.solve_steady(self.mask, self.free_settings, keep_populations=True)
+        if not self.free.converged:
+            raise RuntimeError(f"the free flow did not converge in {self.config.max_steps} "
+                               "steps; raise LeakConfig.max_steps")
+        self.free_branch_flux = self._branch_flux(self.free.cut_flux_per_column)
+        self.free_total_flux = float(self.free.cut_flux_per_column.sum())
+        require(self.free_total_flux != 0.0, "the free flow carries no flux through the cut")
+        # Errors are judged against the free flow, so that a cut (or a whole network) that
+        # closes, Q -> 0 and u -> 0, settles too: the leak's error is relative to the healthy flux.
+        self.resolve_settings = lbm.SolverConfig(
+            stop_rule="cut_flux", flux_tolerance=self.config.flux_tolerance,
+            extrapolation_depth=self.config.extrapolation_depth,
+            reference_flux=abs(self.free_total_flux),
+            reference_velocity_norm=float(np.sqrt((self.free.velocity**2).sum())), **common)
+
+    @classmethod
+    def from_flow(cls, flow: Any, config: LeakConfig | None = None) -> LeakSolver:
+        """A solver for a ``taichi_capillary.flow.FlowField`` (e.g. ``load_flow('flow.h5')``)."""
+        precision = dict(flow.config).get("flow", {}).get("precision", "f64")
+        return cls(flow.mask, flow.dx_um, flow.viscosity_lu, flow.force_lu, flow.depth_lu,
+                   precision, config)
+
+    # -- geometry ------------------------------------------------------------------------------
+
+    @property
+    def branch_ranges_um(self) -> list[tuple[float, float]]:
+        """(x_left, x_right) in µm of each vessel crossing the cut, left to right."""
+        return [(i0 * self.dx_um, i1 * self.dx_um) for i0, i1 in self.branch_columns]
+
+    def masked(self, centres_um: np.ndarray, radii_um: np.ndarray | float) -> np.ndarray:
+        """The free mask with the particles rasterised as solid discs (``RASTER_RULE``)."""
+        import lbm
+
+        centres = np.asarray(centres_um, dtype=np.float64).reshape(-1, 2) / self.dx_um
+        radii = np.asarray(radii_um, dtype=np.float64) / self.dx_um
+        return lbm.add_discs(self.mask, centres, radii)
+
+    def _branch_flux(self, columns: np.ndarray) -> np.ndarray:
+        return np.array([columns[i0:i1].sum() for i0, i1 in self.branch_columns])
+
+    # -- solving -------------------------------------------------------------------------------
+
+    def leak(self, configurations: Sequence[Configuration],
+             progress: Callable[[int], None] | None = None) -> list[LeakResult]:
+        """Leak of each configuration; ``progress(n)`` is called after each batch of n."""
+        import lbm
+
+        masks = [self.masked(centres, radii) for centres, radii in configurations]
+        results: list[LeakResult | None] = [None] * len(masks)
+        changed = []
+        for index, mask in enumerate(masks):
+            if np.array_equal(mask, self.mask):
+                results[index] = LeakResult(1.0, (1.0,) * len(self.branch_columns), 0, 0, True)
+                if progress is not None:
+                    progress(1)
+            else:
+                changed.append(index)
+        size = self.config.batch_size
+        for start in range(0, len(changed), size):
+            chunk = changed[start:start + size]
+            solved = lbm.resolve_steady_batch(self.free, np.stack([masks[i] for i in chunk]),
+                                              self.resolve_settings)
+            for index, flow in zip(chunk, solved, strict=True):
+                columns = flow.cut_flux_per_column
+                results[index] = LeakResult(
+                    total=float(columns.sum() / self.free_total_flux),
+                    branches=tuple(float(v) for v in
+                                   self._branch_flux(columns) / self.free_branch_flux),
+                    solid_cells=int(((self.mask != 0) & (masks[index] == 0)).sum()),
+                    steps=int(flow.steps), converged=bool(flow.converged))
+            if progress is not None:
+                progress(len(chunk))
+        return [r for r in results if r is not None]
+
+    def describe(self) -> dict[str, Any]:
+        """The rule and settings, for the outputs."""
+        return {"rule": RASTER_RULE, "cut_y_um": self.config.cut_y_um, "cut_row": self.cut_row,
+                "cut": "upper face of the row of cells containing cut_y_um",
+                "dx_um": self.dx_um, "grid": list(self.mask.shape),
+                "leak_config": to_dict(self.config),
+                "free_solver": to_dict(self.free_settings),
+                "resolve_solver": to_dict(self.resolve_settings),
+                "free_flux_lu": self.free_total_flux,
+                "free_branch_flux_lu": self.free_branch_flux.tolist(),
+                "free_steps": int(self.free.steps),
+                "branch_x_ranges_um": [list(r) for r in self.branch_ranges_um],
+                "normalisation": "flux with particles / free flux at the same body force, "
+                                 "both solved here with the same lattice settings"}
+
+
+def _runs(row: np.ndarray) -> list[tuple[int, int]]:
+    """[(i_start, i_end)) column ranges of the fluid runs of one mask row."""
+    padded = np.concatenate([[0], (np.asarray(row) != 0).astype(np.int8), [0]])
+    edges = np.diff(padded)
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
+
+
+def summarise(results: Sequence[LeakResult]) -> dict[str, Any]:
+    """Mean and standard deviation over configurations of the total and per-branch leak."""
+    totals = np.array([r.total for r in results])
+    branches = np.array([r.branches for r in results])
+    return {"total": float(totals.mean()), "total_std": float(totals.std()),
+            "branches": branches.mean(axis=0).tolist(),
+            "branches_std": branches.std(axis=0).tolist(), "configurations": len(results)}
+
+
+# -- configurations from simulation outputs ----------------------------------------------------
+
+def _frame_index(frames: int, frame: str | int) -> int:
+    if frame == "last":
+        return frames - 1
+    index = int(frame)
+    require(-frames <= index < frames,
+            f"frame {frame} is outside the {frames} recorded frames (0..{frames - 1} or 'last')")
+    return index % frames
+
+
+def configurations_from_trajectory(path: str | Path, frame: str | int = "last",
+                                   ) -> tuple[list[Configuration], list[str], float]:
+    """Robot discs of every environment of a ``capillary simulate`` trajectory at ``frame``.
+
+    Only robots (``is_robot``) are rasterised: RBCs are part of the healthy blood.
+    Returns (configurations, labels, time_s).
+    """
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"trajectory {path} not found; make one with "
+                                "'capillary simulate ... --out traj.h5'")
+    with h5py.File(path, "r") as handle:
+        for name in ("position_um", "radius_um", "is_robot", "time_s"):
+            require(name in handle, f"{path} is not a trajectory file (no {name!r}); "
+                                    "use 'capillary simulate --out traj.h5'")
+        index = _frame_index(handle["position_um"].shape[0], frame)
+        positions = handle["position_um"][index]
+        radii = handle["radius_um"][()]
+        robots = handle["is_robot"][()].astype(bool)
+        time_s = float(handle["time_s"][index])
+    configurations = [(positions[e][robots], radii[e][robots]) for e in range(len(positions))]
+    return configurations, [f"env {e}" for e in range(len(positions))], time_s
+
+
+def configurations_from_deployment(folder: str | Path, frame: str | int = "last",
+                                   ) -> tuple[list[Configuration], list[str], float]:
+    """Robot discs of every stored environment of a ``capillary deploy`` folder at ``frame``.
+
+    Environment e of a policy group belongs to member e // repeats (the member's radius).
+    Returns (configurations, labels "group/member/repeat", time_s).
+    """
+    import h5py
+
+    path = Path(folder) / "deploy.h5"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} not found; make it with 'capillary deploy ... --out "
+                                f"{folder}'")
+    configurations, labels, time_s = [], [], float("nan")
+    with h5py.File(path, "r") as handle:
+        repeats = int(json.loads(handle.attrs["config"])["repeats"])
+        for group in handle:
+            item = handle[group]
+            if not hasattr(item, "keys") or "trajectory_um" not in item:
+                continue
+            names = [str(n) for n in item.attrs["names"]]
+            trajectory = item["trajectory_um"]
+            index = _frame_index(trajectory.shape[0], frame)
+            time_s = float(item["time_s"][index]) if "time_s" in item else time_s
+            positions = trajectory[index]
+            for env in range(positions.shape[0]):
+                member = env // repeats
+                radius = float(item["radius_um"][member])
+                configurations.append((positions[env], np.full(len(positions[env]), radius)))
+                labels.append(f"{group}/{names[member]}/repeat {env % repeats}")
+    require(len(configurations) > 0, f"{path} stores no robot trajectories")
+    return configurations, labels, time_s
+
+
+def leak_report(solver: LeakSolver, results: Sequence[LeakResult], labels: Sequence[str],
+                origin: dict[str, Any]) -> dict[str, Any]:
+    """The content of ``leak.json``: the mean leak over the configurations (``total``,
+    ``branches`` with their x ranges), each configuration, the rule and the settings."""
+    from taichi_capillary.io import code_version
+
+    summary = summarise(results)
+    return {
+        "total": summary["total"], "total_std": summary["total_std"],
+        "branches": [{"x_range_um": list(x_range), "leak": leak, "leak_std": spread}
+                     for x_range, leak, spread in zip(solver.branch_ranges_um,
+                                                      summary["branches"],
+                                                      summary["branches_std"], strict=True)],
+        "averaged_over": f"{len(results)} configuration(s); *_std: standard deviation",
+        "configurations": [{"label": label, **dataclasses.asdict(result)}
+                           for label, result in zip(labels, results, strict=True)],
+        "settings": solver.describe(), "input": origin, "code_version": code_version(),
+    }
