@@ -1,0 +1,398 @@
+"""Unblocking: robots clear plugs of bonded blockage particles (SPEC section 8, paper Fig. 4c-f).
+
+For each arrangement ("vertical": plugs one above the other in one vessel, "horizontal": plugs
+side by side in neighbouring vessels at one height, see ``blockages.arrangement_sites``):
+
+1. the free flow is solved (no particles) and the plugs are packed at the sites
+   (``blockages.plug_positions``); a chemical source sits on every site (f = sum of 1/d_k);
+2. the plugs settle for ``settle_s`` with the robots idle, then the blocked leak is measured
+   (plugs only, robots not rasterised);
+3. the robots act on the policy. Each plug's source sits on the plug: at the start on its
+   site, then (``sources_follow_plugs``) on the centroid of the plug's particles, moved
+   when that has gone ``source_update_um`` from the source (the field, f = sum of 1/d_k, is
+   recomputed for that source). Every decision the clearance rule
+   (``blockages.clearance_rule``) is checked; a cleared site's source is switched off (f is
+   recombined from the active sources and the robots' sensors restart on it, so the switch
+   itself is not sensed as a drop); when every site is cleared the robots
+   are switched off (removed from the leak mask) and the restored leak is measured with the
+   blockage particles where they are. A run that reaches ``max_duration_s`` first is
+   recorded with ``cleared = false`` and measured the same way. Times (``clearance_times_s``,
+   the recorded ``time_s``) count from the robots' start, after the settling.
+
+How a plug resists the stream (``flow_mode``): the flow is a fixed field, so a plug feels only
+the drag of the flow it sits in. "resolved" (default, the physical choice): every
+``flow_update_s`` the flow is re-solved with the blockage particles as solid discs (robots and
+RBCs are not obstacles for it), warm-started from the previous re-solve, and the particles feel
+that flow (``blockages.obstacle_flow``): a plug that seals a vessel sits in near-still fluid, a
+cleared vessel gets its flow back. "fixed" (the paper's): the free flow throughout; a plug then
+holds only where the vessel is too narrow for it to be carried on.
+
+Outputs (``run_unblocking``): ``OUT/unblocking.json`` and one ``OUT/<arrangement>.h5`` per
+arrangement (see ``write_arrangement``); an arrangement whose ``.h5`` and ``.json`` exist is not
+run again (resumable).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from taichi_capillary.applications.blockages import (
+    ObstacleFlow,
+    arrangement_sites,
+    clearance_rule,
+    cleared_sites,
+    plug_positions,
+    vessel_flux_ratio,
+)
+from taichi_capillary.applications.leak import LeakSolver
+from taichi_capillary.applications.sources import nearest_source_distance_um
+from taichi_capillary.applications.unblocking_config import (
+    FLOW_MODES,
+    HEURISTIC_POLICY,
+    PRESETS,
+    UnblockingConfig,
+    unblocking_preset,
+)
+from taichi_capillary.config import from_mapping, to_dict
+from taichi_capillary.io import atomic_h5, code_version, write_json
+
+# -- the policy ---------------------------------------------------------------------------------
+
+def make_policy(config: UnblockingConfig, device: str) -> tuple[Any, str]:
+    """(policy, name): the heuristic run-and-rotate or the member checkpoint ``config.policy``."""
+    from taichi_capillary.deployment.policies import (
+        LearnedPolicy,
+        RunAndRotatePolicy,
+        load_checkpoints,
+    )
+
+    if config.policy == HEURISTIC_POLICY:
+        return RunAndRotatePolicy(), "run-and-rotate (heuristic)"
+    path = Path(config.policy)
+    model, payloads = load_checkpoints([path])
+    payload = payloads[0]
+    name = f"learned {path} (member {payload.get('member')}, episode {payload.get('episode')})"
+    policy = LearnedPolicy(model, 1, config.seed, [name], member_seeds=[int(payload["seed"])],
+                           normalisers=[payload.get("observation_normaliser")], device=device)
+    return policy, name
+
+
+# -- one arrangement ----------------------------------------------------------------------------
+
+def _geometry(config: UnblockingConfig) -> Any:
+    from taichi_capillary.geometry import resolve_geometry
+
+    spec = None if config.geometry == "default" else config.geometry
+    return resolve_geometry(spec, um_per_px=config.geometry_um_per_px)
+
+
+def _leak_record(result: Any, ranges: list[tuple[float, float]]) -> dict[str, Any]:
+    return {"total": float(result.total),
+            "branches": [{"x_range_um": [float(x0), float(x1)], "leak": float(value)}
+                         for (x0, x1), value in zip(ranges, result.branches, strict=True)],
+            "converged": bool(result.converged), "steps": int(result.steps)}
+
+
+class _Arrangement:
+    """The state of one arrangement's run (see the module docstring for the protocol)."""
+
+    def __init__(self, config: UnblockingConfig, arrangement: str, device: str) -> None:
+        from taichi_capillary.field import FieldConfig, compute_field
+        from taichi_capillary.flow import flow_from_lattice, um_to_lattice
+        from taichi_capillary.particles import ParticleEngine, SystemConfig
+        from taichi_capillary.particles.walls import signed_distance_um
+
+        self.config = config
+        self.geometry = geometry = _geometry(config)
+        blockage = config.blockage
+        a = blockage.radius_um
+        self.sites = np.asarray(arrangement_sites(
+            geometry, arrangement, config.plugs_per_arrangement, config.horizontal_y_um,
+            config.vertical_x_um, config.vertical_top_y_um, config.vertical_spacing_um,
+            min_width_um=2 * a), dtype=np.float64)
+        sdf = signed_distance_um(geometry.mask, geometry.dx_um)
+        plugs = [plug_positions(geometry, sdf, tuple(site), blockage) for site in self.sites]
+        self.plug_of = np.concatenate([np.full(len(p), k) for k, p in enumerate(plugs)])
+        self.blockage_initial = np.concatenate(plugs)
+        depth_lu = None if config.depth_um is None else um_to_lattice(config.depth_um,
+                                                                      geometry.dx_um)
+        self.leak = LeakSolver(geometry.mask, geometry.dx_um, 0.2, 5e-6, depth_lu,
+                               config.precision, config.leak)
+        free_flow = flow_from_lattice(self.leak.free, geometry.dx_um, self.leak.free_settings)
+        self.free_speed = np.linalg.norm(free_flow.velocity, axis=-1)
+        self.field = compute_field(geometry, FieldConfig(
+            sources_um=tuple(map(tuple, self.sites)), upscale=config.upscale, combine="sum"))
+        options = {"robot_start_y_min_fraction": config.robot_start_y_min_fraction,
+                   **config.system}
+        system = from_mapping(SystemConfig, options, n_robots=config.n_robots,
+                              n_blockages=len(self.blockage_initial), blockage_radius_um=a,
+                              bond_epsilon_kt=blockage.bond_epsilon_kt,
+                              bond_cutoff_sigma=blockage.bond_cutoff_sigma)
+        self.engine = ParticleEngine(system, geometry, free_flow, self.field, n_envs=1,
+                                     device=device)
+        self.engine.set_env_parameters(radius_um=config.radius_um,
+                                       speed_bl_per_s=config.speed_bl_per_s,
+                                       flow_scale=config.flow_scale, seed=config.seed)
+        self.engine.set_blockage_start(self.blockage_initial)
+        self.engine.reset()
+        self.slices = self.engine.species_slices()
+        self.robot_initial = self.robot_positions()
+        self.obstacles = (ObstacleFlow(self.leak, a, config.shell_um,
+                                       config.dynamics_flux_tolerance,
+                                       config.flow_update_min_move_um)
+                          if config.flow_mode == "resolved" else None)
+        self.active = np.ones(len(self.sites), dtype=bool)
+        self.sources = self.sites.copy()
+        self.distance_per_source = np.array(self.field.distance_per_source_um, copy=True)
+        self.source_moves = 0
+        self.site_flux = np.zeros(len(self.sites))
+        self.clearance_times: list[float | None] = [None] * len(self.sites)
+        self.time_s = -config.settle_s  # times count from the robots' start
+        self.steps_per_decision = int(round(config.decision_interval_s / system.dt_s))
+        self.records: dict[str, list[Any]] = {key: [] for key in (
+            "time_s", "blockage_um", "robot_um", "active", "source_um", "site_flux_ratio",
+            "dynamics_leak_total", "mean_robot_distance_um")}
+        self.dynamics_leak = 1.0
+        self.update_flow()
+
+    def blockage_positions(self) -> np.ndarray:
+        return self.engine.position_um[0, self.slices["blockage"]].cpu().numpy().astype(float)
+
+    def robot_positions(self) -> np.ndarray:
+        return self.engine.position_um[0, self.slices["robot"]].cpu().numpy().astype(float)
+
+    def update_flow(self) -> None:
+        """Re-solve the flow around the blockages and hand it to the engine ("resolved")."""
+        if self.obstacles is None:
+            return
+        update = self.obstacles.update(self.blockage_positions())
+        if update is not None:
+            velocity, self.dynamics_leak = update
+            self.engine.set_flow(velocity)
+            self.site_flux = vessel_flux_ratio(self.obstacles.previous.velocity,
+                                               self.leak.free.velocity, self.leak.mask,
+                                               self.sites, self.geometry.dx_um)
+
+    def site_open(self) -> np.ndarray:
+        """bool [K]: the flow part of the clearance rule (True without re-solves)."""
+        if self.obstacles is None:
+            return np.ones(len(self.sites), dtype=bool)
+        return self.site_flux >= self.config.blockage.open_fraction
+
+    def plug_centre(self, k: int) -> np.ndarray:
+        """The centroid of plug k's particles (minimum image in y), or, when that falls in a
+        wall, the particle of the plug nearest to it (a source must sit in the fluid)."""
+        points = self.blockage_positions()[self.plug_of == k]
+        height = self.geometry.height_um
+        dy = points[:, 1] - points[0, 1]
+        dy -= height * np.round(dy / height)
+        centre = np.array([points[:, 0].mean(), (points[0, 1] + dy.mean()) % height])
+        dx = self.geometry.dx_um
+        i, j = int(centre[0] // dx), int(centre[1] // dx) % self.geometry.ny
+        if 0 <= i < self.geometry.nx and self.geometry.mask[j, i]:
+            return centre
+        offset = points[:, 1] - centre[1]
+        offset -= height * np.round(offset / height)
+        return points[int(np.argmin(np.hypot(points[:, 0] - centre[0], offset)))]
+
+    def move_sources(self) -> bool:
+        """Move each active source that its plug has left; True if one moved."""
+        from taichi_capillary.field import FieldConfig, compute_field
+
+        if not self.config.sources_follow_plugs:
+            return False
+        moved = False
+        for k in np.flatnonzero(self.active):
+            centre = self.plug_centre(int(k))
+            dy = centre[1] - self.sources[k, 1]
+            dy -= self.geometry.height_um * round(dy / self.geometry.height_um)
+            if np.hypot(centre[0] - self.sources[k, 0], dy) < self.config.source_update_um:
+                continue
+            single = compute_field(self.geometry, FieldConfig(
+                sources_um=(tuple(float(v) for v in centre),), upscale=self.config.upscale))
+            self.distance_per_source[k] = single.distance_per_source_um[0]
+            self.sources[k] = centre
+            self.source_moves += 1
+            moved = True
+        return moved
+
+    def concentration(self) -> np.ndarray:
+        """f = sum of 1/d_k over the active sources (float32, the field's fine grid)."""
+        from taichi_capillary.field import combine_distances
+
+        return combine_distances(self.distance_per_source[self.active], "sum")
+
+    def sense(self) -> torch.Tensor:
+        return self.engine.robot_concentration()[0].to(torch.float32)
+
+    def record(self) -> None:
+        robots = self.robot_positions()
+        distance = nearest_source_distance_um(robots, self.sources, self.geometry.height_um,
+                                              self.active)
+        values = {"time_s": self.time_s, "blockage_um": self.blockage_positions(),
+                  "robot_um": robots, "active": self.active.copy(),
+                  "source_um": self.sources.copy(), "site_flux_ratio": self.site_flux.copy(),
+                  "dynamics_leak_total": self.dynamics_leak,
+                  "mean_robot_distance_um": float(np.mean(distance)) if len(distance) and
+                  np.isfinite(distance).all() else float("nan")}
+        for key, value in values.items():
+            self.records[key].append(value)
+
+    def run(self, policy: Any, progress: bool, label: str) -> None:
+        from tqdm import tqdm
+
+        config = self.config
+        every_flow = int(round(config.flow_update_s / config.decision_interval_s))
+        every_record = int(round(config.record_every_s / config.decision_interval_s))
+        settle = int(round(config.settle_s / config.decision_interval_s))
+        for decision in range(settle):  # plugs settle, robots idle
+            self.engine.advance(None, self.steps_per_decision)
+            self.time_s += config.decision_interval_s
+            if (decision + 1) % every_flow == 0:
+                self.update_flow()
+        self.blockage_settled = self.blockage_positions()
+        self.record()
+        previous = self.sense()
+        decisions = int(round(config.max_duration_s / config.decision_interval_s))
+        bar = tqdm(range(1, decisions + 1), disable=not progress, desc=f"unblocking {label}",
+                   unit="decision", dynamic_ncols=True, mininterval=1.0)
+        for decision in bar:
+            current = self.sense()
+            observation = (config.observation_weight * (current - previous))[None, :, None]
+            previous = current
+            self.engine.advance(policy(observation), self.steps_per_decision)
+            self.time_s += config.decision_interval_s
+            if decision % every_flow == 0:
+                self.update_flow()
+                if self.move_sources():
+                    self.engine.set_concentration(self.concentration())
+                    previous = self.sense()
+            newly = cleared_sites(self.blockage_positions(), self.sites,
+                                  config.blockage.clearance_radius_um,
+                                  self.geometry.height_um) & self.site_open() & self.active
+            if newly.any():
+                for k in np.flatnonzero(newly):
+                    self.clearance_times[k] = self.time_s
+                self.active &= ~newly
+                bar.set_postfix(cleared=f"{int((~self.active).sum())}/{len(self.active)}")
+                if self.active.any():
+                    self.engine.set_concentration(self.concentration())
+                    previous = self.sense()  # the sensors restart on the new field
+            if decision % every_record == 0 or not self.active.any():
+                self.record()
+            if not self.active.any():
+                break  # all cleared: the robots are switched off
+        bar.close()
+
+    def result(self) -> dict[str, Any]:
+        a = self.config.blockage.radius_um
+        ranges = self.leak.branch_ranges_um
+        empty = (np.zeros((0, 2)), np.zeros(0))
+        final = self.blockage_positions()
+        free, blocked, restored = self.leak.leak([
+            empty, (self.blockage_settled, np.full(len(final), a)),
+            (final, np.full(len(final), a))])
+        self.blockage_final = final
+        return {
+            "free_leak": _leak_record(free, ranges), "blocked_leak": _leak_record(blocked, ranges),
+            "restored_leak": _leak_record(restored, ranges),
+            "cleared": bool(not self.active.any()),
+            "clearance_times_s": list(self.clearance_times),
+            "sites_um": self.sites.tolist(),
+            "clearance_rule": clearance_rule(
+                self.config.blockage.clearance_radius_um, self.config.decision_interval_s,
+                None if self.obstacles is None else self.config.blockage.open_fraction),
+            "sources_final_um": self.sources.tolist(),
+            "source_moves": self.source_moves,
+            "sources_follow_plugs": self.config.sources_follow_plugs,
+            "blockage_particles": int(len(final)),
+            "particles_per_plug": np.bincount(self.plug_of).tolist(),
+            "robots_switched_off_s": self.time_s if not self.active.any() else None,
+            "duration_s": self.time_s,
+            "settle_s": self.config.settle_s,
+            "flow_mode": self.config.flow_mode,
+            "flow_re_solves": 0 if self.obstacles is None else self.obstacles.solves,
+            "leak_settings": self.leak.describe(),
+            "counters": {k: int(v.sum()) for k, v in self.engine.counters.items()},
+        }
+
+
+def write_arrangement(path: Path, state: _Arrangement, summary: dict[str, Any],
+                      config: UnblockingConfig) -> None:
+    """``<arrangement>.h5``: ``mask`` (uint8), ``flow_speed`` (free flow, normalised),
+    ``blockage_initial_um`` [n, 2] (as packed), ``blockage_settled_um``, ``robot_initial_um``
+    [m, 2], ``blockage_final_um``, the recorded series (``time_s``, ``blockage_um`` [T, n, 2],
+    ``robot_um`` [T, m, 2], ``active`` [T, K], ``source_um`` [T, K, 2], ``site_flux_ratio``
+    [T, K] (the flow part of the clearance rule), ``dynamics_leak_total``,
+    ``mean_robot_distance_um``); attrs ``dx_um``, ``sources_um`` and the provenance."""
+    records = state.records
+    with atomic_h5(path, {"unblocking": to_dict(config), "result": summary},
+                   seed=config.seed) as handle:
+        handle.create_dataset("mask", data=state.geometry.mask.astype(np.uint8),
+                              compression="gzip")
+        handle.create_dataset("flow_speed", data=state.free_speed.astype(np.float32),
+                              compression="gzip")
+        handle.create_dataset("blockage_initial_um", data=state.blockage_initial)
+        handle.create_dataset("blockage_settled_um", data=state.blockage_settled)
+        handle.create_dataset("robot_initial_um", data=state.robot_initial)
+        handle.create_dataset("blockage_final_um", data=state.blockage_final)
+        handle.create_dataset("plug_index", data=state.plug_of.astype(np.int32))
+        handle.create_dataset("time_s", data=np.asarray(records["time_s"]))
+        for key in ("blockage_um", "robot_um"):
+            handle.create_dataset(key, data=np.stack(records[key]).astype(np.float32),
+                                  compression="gzip")
+        handle.create_dataset("active", data=np.stack(records["active"]).astype(np.uint8))
+        handle.create_dataset("source_um", data=np.stack(records["source_um"]))
+        handle.create_dataset("site_flux_ratio", data=np.stack(records["site_flux_ratio"]))
+        for key in ("dynamics_leak_total", "mean_robot_distance_um"):
+            handle.create_dataset(key, data=np.asarray(records[key], dtype=np.float64))
+        handle.attrs["dx_um"] = state.geometry.dx_um
+        handle.attrs["sources_um"] = state.sites
+        handle.attrs["clearance_rule"] = summary["clearance_rule"]
+        handle.attrs["flow_mode"] = config.flow_mode
+
+
+def run_unblocking(config: UnblockingConfig, out: str | Path, progress: bool = True,
+                   device: str = "cpu") -> Path:
+    """Run every arrangement of ``config`` (skipping finished ones) and write
+    ``out/unblocking.json``; returns its path."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    policy, name = make_policy(config, device)
+    arrangements = {}
+    for arrangement in config.arrangements:
+        h5_path, json_path = out / f"{arrangement}.h5", out / f"{arrangement}.json"
+        if h5_path.exists() and json_path.exists():
+            previous = json.loads(json_path.read_text())
+            if previous.get("config") == json.loads(json.dumps(to_dict(config))):
+                arrangements[arrangement] = previous["result"]
+                continue
+        state = _Arrangement(config, arrangement, device)
+        state.run(policy, progress, arrangement)
+        summary = state.result()
+        write_arrangement(h5_path, state, summary, config)
+        write_json(json_path, {"config": to_dict(config), "result": summary})
+        arrangements[arrangement] = summary
+    path = out / "unblocking.json"
+    write_json(path, {"arrangements": arrangements, "config": to_dict(config),
+                      "code_version": code_version(), "seed": config.seed, "policy": name,
+                      "flow_mode": config.flow_mode, "acceptance": _acceptance(arrangements)})
+    return path
+
+
+def _acceptance(arrangements: dict[str, Any]) -> dict[str, Any]:
+    """Restored / free total leak per arrangement and whether it reaches 90 %."""
+    out = {}
+    for name, result in arrangements.items():
+        ratio = result["restored_leak"]["total"] / result["free_leak"]["total"]
+        out[name] = {"restored_over_free": ratio, "at_least_90_percent": bool(ratio >= 0.9)}
+    return out
+
+
+__all__ = ["FLOW_MODES", "HEURISTIC_POLICY", "PRESETS", "UnblockingConfig", "make_policy",
+           "run_unblocking", "unblocking_preset", "write_arrangement"]

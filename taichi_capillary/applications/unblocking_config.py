@@ -1,0 +1,160 @@
+"""Configuration of the unblocking study: ``UnblockingConfig`` and its presets.
+
+See ``taichi_capillary.applications.unblocking`` for the protocol.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from taichi_capillary.applications.blockages import ARRANGEMENTS, BlockageConfig
+from taichi_capillary.applications.leak import LeakConfig
+from taichi_capillary.config import ConfigError, from_mapping, require
+
+FLOW_MODES = ("resolved", "fixed")
+HEURISTIC_POLICY = "run-and-rotate"
+
+
+@dataclass(frozen=True)
+class UnblockingConfig:
+    """The unblocking study (defaults: the paper's setup, our re-solved flow)."""
+
+    arrangements: tuple[str, ...] = ARRANGEMENTS
+    """Arrangements to run: "vertical" and/or "horizontal"."""
+    plugs_per_arrangement: int = 3
+    """Number of blockages (plugs, one per site) in each arrangement."""
+    horizontal_y_um: float = 90.0
+    """Height of the horizontal sites (the first plugs_per_arrangement vessels, left to right)."""
+    vertical_x_um: float = 82.0
+    """x near which the vertical sites' vessel crosses vertical_top_y_um."""
+    vertical_top_y_um: float = 104.0
+    """Height of the top vertical site."""
+    vertical_spacing_um: float = 12.0
+    """Vertical distance between consecutive vertical sites."""
+    sources_follow_plugs: bool = True
+    """Each source follows its plug (True) or stays on its site (False)."""
+    source_update_um: float = 1.5
+    """A following source is moved (its field recomputed) once its plug has gone this far."""
+    robot_start_y_min_fraction: float = 0.8
+    """The robots start above this fraction of the domain height (injected upstream of the
+    plugs: the default sites lie between 0.43 and 0.57 of the height)."""
+    blockage: BlockageConfig = field(default_factory=BlockageConfig)
+    """Blockage particles, bonds, plug packing and the clearance radius."""
+    n_robots: int = 20
+    """Robots per arrangement (paper: 20; 0 leaves the plugs to the flow alone)."""
+    radius_um: float = 1.8
+    """Robot radius (paper's Run-and-Rotate policy: 1.8 µm)."""
+    speed_bl_per_s: float = 2.5
+    """Robot swim speed in body lengths per second (paper: 2.5)."""
+    flow_scale: float = 0.1
+    """Mean free-flow speed as a fraction of the robots' swim speed (SPEC: 0.1)."""
+    policy: str = HEURISTIC_POLICY
+    """"run-and-rotate" (the heuristic of ``deployment.policies``) or the path of a member
+    checkpoint (.pt) of a trained policy."""
+    flow_mode: str = "resolved"
+    """"resolved": particles feel the flow re-solved around the blockages; "fixed": the free
+    flow throughout (the paper's)."""
+    flow_update_s: float = 2.0
+    """Simulated time between re-solves of the flow in "resolved" mode (skipped when the
+    rasterised blockages are unchanged)."""
+    flow_update_min_move_um: float = 0.4
+    """A re-solve is skipped unless some blockage particle has moved at least this far since
+    the last one (the rasterised obstacles then change by about a cell at most)."""
+    shell_um: float = 1.2
+    """Fluid shell whose mean velocity a group of blockage cells takes (``obstacle_flow``)."""
+    dynamics_flux_tolerance: float = 1e-3
+    """Relative cut-flux tolerance of the re-solves that drive the particles (the leak
+    measurements use ``leak.flux_tolerance``)."""
+    settle_s: float = 4.0
+    """Time the plugs settle (robots idle) before the blocked leak is measured."""
+    max_duration_s: float = 900.0
+    """Longest time the robots act; not all sites cleared by then: cleared = false."""
+    record_every_s: float = 1.0
+    """Interval of the recorded particle positions and active sources."""
+    decision_interval_s: float = 0.1
+    """Time between the robots' decisions."""
+    observation_weight: float = 100.0
+    """w in the observation o = w [f(r_t) - f(r_t-dt)]."""
+    seed: int = 0
+    """Seed of the particle system and of a learned policy's action sampling."""
+    geometry: str = "default"
+    """"default" for the built-in bed, or the path of a binarised image."""
+    geometry_um_per_px: float | None = None
+    """Pixel size of an image geometry (None: the loader's default width)."""
+    depth_um: float | None = 7.94
+    """Slab depth of the LB depth friction (None: pure 2-D)."""
+    precision: str = "f32"
+    """Precision of the lattice-Boltzmann solves."""
+    upscale: int = 4
+    """Fine-grid factor of the chemical field."""
+    system: dict[str, Any] = field(default_factory=dict)
+    """Extra ``SystemConfig`` options of the particle engine (e.g. rbc_count, dt_s)."""
+    leak: LeakConfig = field(default_factory=LeakConfig)
+    """Where and how the leak rates are measured."""
+
+    def __post_init__(self) -> None:
+        require(len(self.arrangements) >= 1 and all(a in ARRANGEMENTS
+                                                      for a in self.arrangements),
+                f"arrangements must be a non-empty list of {ARRANGEMENTS}, got "
+                f"{self.arrangements!r}")
+        require(len(set(self.arrangements)) == len(self.arrangements),
+                f"arrangements must not repeat, got {self.arrangements!r}")
+        require(self.plugs_per_arrangement >= 1, "plugs_per_arrangement must be >= 1")
+        require(self.n_robots >= 0, "n_robots must be >= 0")
+        require(self.radius_um > 0 and self.speed_bl_per_s >= 0 and self.flow_scale >= 0,
+                "radius_um must be positive, speed_bl_per_s and flow_scale >= 0")
+        require(self.flow_mode in FLOW_MODES,
+                f"flow_mode must be one of {FLOW_MODES}, got {self.flow_mode!r}")
+        require(self.shell_um > 0, "shell_um must be positive")
+        require(self.flow_update_min_move_um >= 0, "flow_update_min_move_um must be >= 0")
+        require(self.source_update_um > 0, "source_update_um must be positive")
+        require(0 <= self.robot_start_y_min_fraction < 1,
+                "robot_start_y_min_fraction must be in [0, 1)")
+        require(self.dynamics_flux_tolerance > 0, "dynamics_flux_tolerance must be positive")
+        require(self.settle_s >= 0 and self.max_duration_s > 0,
+                "settle_s must be >= 0 and max_duration_s positive")
+        require(self.precision in ("f32", "f64"), "precision must be 'f32' or 'f64'")
+        require(self.upscale >= 1, "upscale must be a positive integer")
+        require(self.policy == HEURISTIC_POLICY or str(self.policy).endswith(".pt"),
+                f"policy must be {HEURISTIC_POLICY!r} or the path of a member checkpoint "
+                f"(.pt), got {self.policy!r}")
+        for name in ("flow_update_s", "record_every_s", "settle_s", "max_duration_s"):
+            ratio = getattr(self, name) / self.decision_interval_s
+            require(abs(ratio - round(ratio)) < 1e-6,
+                    f"{name} ({getattr(self, name)}) must be a whole number of decision "
+                    f"intervals ({self.decision_interval_s} s)")
+        require(round(self.flow_update_s / self.decision_interval_s) >= 1
+                and round(self.record_every_s / self.decision_interval_s) >= 1,
+                "flow_update_s and record_every_s must be at least one decision interval")
+
+    @staticmethod
+    def from_dict(values: dict[str, Any] | None = None, **overrides: Any) -> UnblockingConfig:
+        """Build from a mapping, rejecting unknown keys (``config.from_mapping``)."""
+        return from_mapping(UnblockingConfig, values, **overrides)
+
+
+PRESETS = {
+    "tiny": {"plugs_per_arrangement": 1, "n_robots": 4, "settle_s": 0.2, "max_duration_s": 0.4,
+             "flow_update_s": 0.2, "record_every_s": 0.2, "system": {"rbc_count": 0},
+             "leak": {"flux_tolerance": 1e-3, "extrapolation_depth": 8}},
+    "quick": {"max_duration_s": 300.0, "flow_update_s": 3.0,
+              "leak": {"flux_tolerance": 1e-3}},
+    "paper": {"max_duration_s": 1800.0, "flow_update_s": 2.0, "precision": "f64"},
+}
+"""Starting points: "tiny" (seconds, tests), "quick" (minutes on a laptop), "paper"."""
+
+
+def unblocking_preset(name: str, **overrides: Any) -> UnblockingConfig:
+    """The preset ``name`` ("tiny", "quick", "paper") with keyword overrides (nested mappings
+    merge into the preset's)."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown unblocking preset {name!r}; choose one of {sorted(PRESETS)}")
+    values = json.loads(json.dumps(PRESETS[name]))
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(values.get(key), dict):
+            values[key] = {**values[key], **value}
+        elif value is not None:
+            values[key] = value
+    return UnblockingConfig.from_dict(values)
