@@ -8,14 +8,16 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-import h5py
-import matplotlib
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import h5py  # noqa: E402
+import matplotlib  # noqa: E402
 import numpy as np  # noqa: E402
+import style  # noqa: E402
+from matplotlib import pyplot as plt  # noqa: E402
 
 
 def main() -> None:
@@ -37,14 +39,15 @@ def main() -> None:
         fine_dx = float(handle.attrs["dx_um"])
         fine_mask = handle["mask"][...] > 0
     extent = (0, mask.shape[1] * dx, 0, mask.shape[0] * dx)
+    style.apply()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), layout="constrained")
     image = axes[0].imshow(np.where(mask, speed, np.nan), origin="lower", extent=extent,
-                           cmap="viridis", interpolation="nearest")
+                           cmap=style.SEQUENTIAL, interpolation="nearest")
     fig.colorbar(image, ax=axes[0], label="flow speed / mean speed")
     axes[0].set_title(f"a) geometry and LB flow (peak/mean {speed[mask].max():.2f})")
     fine_extent = (0, fine_mask.shape[1] * fine_dx, 0, fine_mask.shape[0] * fine_dx)
     shown = np.where(fine_mask & (concentration > 0), concentration, np.nan)
-    image = axes[1].imshow(shown, origin="lower", extent=fine_extent, cmap="magma",
+    image = axes[1].imshow(shown, origin="lower", extent=fine_extent, cmap=style.FIELD,
                            norm=matplotlib.colors.LogNorm(), interpolation="nearest")
     fig.colorbar(image, ax=axes[1], label="f = 1/d_s (1/µm)")
     axes[1].set_title("b) chemical field, walls respected")
@@ -52,7 +55,7 @@ def main() -> None:
         ax.set_facecolor("0.2")
         ax.set_xlabel("x (µm)")
         ax.set_ylabel("y (µm)")
-    fig.savefig(args.out, dpi=150)
+    style.save(fig, args.out)
     print(f"wrote {args.out}")
 
 

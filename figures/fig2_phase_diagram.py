@@ -34,14 +34,16 @@ def read(folder: Path) -> dict[str, np.ndarray]:
 def draw(table: dict[str, np.ndarray], out: Path, title: str = "") -> None:
     style.apply()
     radii, speeds = table["radius_um"], table["speed_bl_per_s"]
-    panels = [("success_probability", "a) success probability", style.SEQUENTIAL, (0, 1)),
-              ("cumulative_reward", "b) cumulative training reward", style.SEQUENTIAL, None),
+    panels = [("success_probability", "a) success probability", style.SEQUENTIAL, (0, 1),
+               "success probability"),
+              ("cumulative_reward", "b) cumulative training reward", style.SEQUENTIAL, None,
+               "reward summed over episodes"),
               ("equilibrium_distance_um", "c) equilibrium distance (µm)", style.DIVERGING_FREE,
-               None),
+               None, "distance to the source (µm)"),
               ("time_to_equilibrium_s", "d) time to equilibrium (s)", style.DIVERGING_FREE,
-               None)]
+               None, "time (s)")]
     fig, axes = plt.subplots(2, 2, figsize=(9.5, 8), layout="constrained")
-    for ax, (name, label, cmap, limits) in zip(axes.flat, panels, strict=True):
+    for ax, (name, label, cmap, limits, unit) in zip(axes.flat, panels, strict=True):
         values = table[name].T  # rows: speeds
         finite = np.isfinite(values)
         vmin, vmax = limits or ((np.nanmin(values), np.nanmax(values)) if finite.any()
@@ -68,7 +70,7 @@ def draw(table: dict[str, np.ndarray], out: Path, title: str = "") -> None:
         ax.set_xlim(-0.5, len(radii) - 0.5)
         ax.set_ylim(-0.5, len(speeds) - 0.5)
         ax.set_title(label)
-        fig.colorbar(image, ax=ax, shrink=0.85)
+        fig.colorbar(image, ax=ax, shrink=0.85, label=unit)
     handles, labels = axes.flat[0].get_legend_handles_labels()
     if handles:
         fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 5),

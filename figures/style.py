@@ -13,6 +13,8 @@ SEQUENTIAL = "viridis"
 """Colour map of quantities that grow (success, reward)."""
 DIVERGING_FREE = "cividis"
 """Colour map of distances and times (perceptually uniform, colour-blind safe)."""
+FIELD = "magma"
+"""Colour map of the chemical field f = 1/d_s (log scale; perceptually uniform)."""
 PECLET_STYLES = {("translational", "water"): ("white", "-"),
                  ("translational", "plasma"): ("white", ":"),
                  ("rotational", "water"): ("black", "-"),

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
-from taichi_capillary.commands._common import add_arch_argument, formatter
+from taichi_capillary.commands._common import add_arch_argument, formatter, source_position_um
 
 
 def register(subparsers) -> None:
@@ -46,6 +45,10 @@ def register(subparsers) -> None:
     parser.add_argument("--repeats", type=int, default=1, help="deployments per policy")
     parser.add_argument("--record-every-s", type=float, default=1.0,
                         help="interval of recorded distances")
+    parser.add_argument("--record-particles-every-s", type=float, default=None,
+                        help="also record the RBC positions and robot orientations of the "
+                             "stored environments at this interval (a whole multiple of the "
+                             "decision interval; for 'capillary movie'); default: none")
     parser.add_argument("--seed", type=int, default=0, help="deployment seed")
     parser.add_argument("--transfer", action="store_true",
                         help="allow checkpoints trained for other robots, another geometry or "
@@ -53,7 +56,7 @@ def register(subparsers) -> None:
     parser.add_argument("--geometry", default=None, help="'default' or an image (default: the "
                         "checkpoint's training geometry, else default)")
     parser.add_argument("--flow", default=None, help="flow.h5 (default: solved, cached)")
-    parser.add_argument("--source", type=source_um, action="append", metavar="X,Y",
+    parser.add_argument("--source", type=source_position_um, action="append", metavar="X,Y",
                         help="a chemical source (x, y) in um, origin at the bottom-left, y up; "
                              "repeat for several (field: sum of 1/d_k unless the scene says "
                              "combine = nearest; scoring: distance to the nearest source). "
@@ -68,25 +71,17 @@ def register(subparsers) -> None:
     parser.set_defaults(func=run)
 
 
-def source_um(text: str) -> tuple[float, float]:
-    """``--source X,Y``: a pair of finite numbers in µm."""
-    parts = text.split(",")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        x_um, y_um = (float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a source position: give X,Y in um, e.g. --source 119,175") from None
-    if not (math.isfinite(x_um) and math.isfinite(y_um)):
-        raise argparse.ArgumentTypeError(f"{text!r}: X,Y must be finite numbers in um")
-    return (x_um, y_um)
-
-
 def run(args: argparse.Namespace) -> int:
-    from taichi_capillary.deployment.service import deploy_from_arguments
+    from taichi_capillary.deployment.service import DeployRequest, deploy
 
-    summary = deploy_from_arguments(args)
+    summary = deploy(DeployRequest(
+        out=args.out, run=args.run, checkpoint=args.checkpoint, policy=args.policy,
+        radius_um=args.radius_um, speed_bl_per_s=args.speed_bl, n_robots=args.robots,
+        duration_s=args.duration_s, repeats=args.repeats, record_every_s=args.record_every_s,
+        record_particles_every_s=args.record_particles_every_s, seed=args.seed,
+        transfer=args.transfer, geometry=args.geometry, flow=args.flow,
+        sources_um=tuple(args.source or ()), allow_unconverged_flow=args.allow_unconverged_flow,
+        arch=args.arch, threads=args.threads, progress=not args.no_progress))
     print(format_table(summary))
     print(f"wrote {args.out / 'summary.json'} and {args.out / 'deploy.h5'}")
     return 0

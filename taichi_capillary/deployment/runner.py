@@ -18,7 +18,8 @@ from taichi_capillary.deployment.metrics import (
 )
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
 from taichi_capillary.geometry import mask_digest
-from taichi_capillary.io import atomic_h5, code_version, write_json
+from taichi_capillary.io import atomic_h5, code_version
+from taichi_capillary.runs import RunFolder
 from taichi_capillary.scene import Scene, describe
 
 
@@ -36,6 +37,11 @@ class DeployConfig:
     """Environments per policy whose robot trajectories are stored."""
     seed: int = 0
     """Seed of the deployment environments and of the policies' action sampling."""
+    record_particles_every_s: float | None = None
+    """Interval of the recorded RBC positions and robot orientations of the stored
+    environments (``rbc_position_um``, ``robot_orientation_rad``, ``particle_time_s`` in each
+    policy group of ``deploy.h5``, e.g. for ``capillary movie``); a whole multiple of the
+    decision interval; None records none."""
     task: ChemotaxisConfig = field(default_factory=ChemotaxisConfig)
     """Robots and observation (reset rules are switched off during deployment). The sources
     are the scene's: distances are measured to the nearest source of ``scene.field``."""
@@ -50,6 +56,13 @@ class DeployConfig:
         require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
                 f"record_every_s ({self.record_every_s}) must be a whole multiple of the decision "
                 f"interval ({self.task.decision_interval_s} s)")
+        if self.record_particles_every_s is not None:
+            particles = self.record_particles_every_s / self.task.decision_interval_s
+            require(self.record_particles_every_s > 0
+                    and abs(particles - round(particles)) < 1e-6 and round(particles) >= 1,
+                    f"record_particles_every_s ({self.record_particles_every_s}) must be a "
+                    f"positive whole multiple of the decision interval "
+                    f"({self.task.decision_interval_s} s), or None to record no particles")
         decisions = self.duration_s / self.task.decision_interval_s
         require(abs(decisions - round(decisions)) < 1e-6,
                 f"duration_s ({self.duration_s}) must be a whole multiple of the decision "
@@ -128,6 +141,9 @@ def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: De
     traj_envs = min(config.trajectory_envs, n_envs)
     times, distances, trajectories = [0.0], [env.robot_distance_um().cpu().numpy()], []
     trajectories.append(_robot_positions(env, traj_envs))
+    particle_every = (None if config.record_particles_every_s is None else
+                      int(round(config.record_particles_every_s / task.decision_interval_s)))
+    particles = [_particle_frame(env, traj_envs, 0.0)] if particle_every else []
     for step in tqdm(range(1, decisions + 1), disable=not progress, desc=f"deploy {name}",
                      unit="decision", dynamic_ncols=True, mininterval=1.0):
         observation, *_ = env.step(policy(observation))
@@ -135,13 +151,19 @@ def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: De
             times.append(step * task.decision_interval_s)
             distances.append(env.robot_distance_um().cpu().numpy())
             trajectories.append(_robot_positions(env, traj_envs))
+        if particle_every and step % particle_every == 0:
+            particles.append(_particle_frame(env, traj_envs, step * task.decision_interval_s))
     time_s = np.asarray(times)
     distance = np.stack(distances)  # [frame, env, robot]
     per_env = [deployment_metrics(time_s, distance[:, e], config.metrics) for e in range(n_envs)]
     for e, counters in enumerate(_env_counters(env)):
         per_env[e]["counters"] = counters
-    return {"time_s": time_s, "distance_um": distance, "trajectory_um": np.stack(trajectories),
-            "metrics": per_env, "counters": _counters(env), "member_parameters": settings}
+    result = {"time_s": time_s, "distance_um": distance, "trajectory_um": np.stack(trajectories),
+              "metrics": per_env, "counters": _counters(env), "member_parameters": settings}
+    if particles:
+        result["particles"] = {key: np.stack([frame[key] for frame in particles])
+                               for key in particles[0]}
+    return result
 
 
 def _member_settings(task: ChemotaxisConfig, members: int,
@@ -172,6 +194,17 @@ def _env_counters(env: ChemotaxisEnv) -> list[dict[str, int]]:
 def _robot_positions(env: ChemotaxisEnv, n: int) -> np.ndarray:
     """Robot positions [n envs, robots, 2] with y unwrapped."""
     return env.engine.position_unwrapped_um()[:n, : env.n_robots].cpu().numpy()
+
+
+def _particle_frame(env: ChemotaxisEnv, n: int, time_s: float) -> dict[str, Any]:
+    """RBC positions [n envs, n_rbc, 2] (wrapped into the domain) and robot orientations
+    [n envs, robots] (rad) of the first ``n`` environments at ``time_s``."""
+    engine = env.engine
+    return {"particle_time_s": np.float64(time_s),
+            "rbc_position_um": engine.position_um[:n, env.n_robots:].cpu().numpy().astype(
+                np.float32),
+            "robot_orientation_rad": engine.orientation_rad[:n, : env.n_robots].cpu().numpy()
+            .astype(np.float32)}
 
 
 def _counters(env: ChemotaxisEnv) -> dict[str, Any]:
@@ -246,5 +279,8 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
                              compression="gzip")
             g.create_dataset("trajectory_um", data=result["trajectory_um"].astype(np.float32),
                              compression="gzip")
-    write_json(out / "summary.json", summary)
+            for key, values in result.get("particles", {}).items():
+                g.create_dataset(key, data=values, **({} if values.ndim < 2 else
+                                                      {"compression": "gzip"}))
+    RunFolder(out).write_json(RunFolder.SUMMARY, summary)  # last: the deployment is complete
     return summary

@@ -1,14 +1,15 @@
-"""Glue between the ``deploy``/``demo`` commands and the deployment runner."""
+"""Deployment as a service: a ``DeployRequest`` (what the ``deploy`` command asks for) and the
+helpers the ``demo`` command, the sweeps and the analysis share (checkpoint groups, baselines)."""
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taichi_capillary.config import ConfigError, from_mapping
+from taichi_capillary.config import ConfigError, from_mapping, require
 from taichi_capillary.deployment.metrics import MetricsConfig
 from taichi_capillary.deployment.policies import (
     LearnedPolicy,
@@ -23,21 +24,15 @@ from taichi_capillary.deployment.runner import (
     write_outputs,
 )
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
+from taichi_capillary.envs.factory import engine_factory
+from taichi_capillary.geometry import DEFAULT_SOURCE_UM
+from taichi_capillary.runs import RunFolder
 from taichi_capillary.scene import Scene, SceneConfig
 
 
-def engine_factory(scene: Scene, device: str):
-    from taichi_capillary.training import make_engine
-
-    return lambda task, n_envs: make_engine(scene, task, n_envs, device)
-
-
 def run_checkpoints(run: Path) -> list[Path]:
-    paths = sorted((Path(run) / "checkpoints").glob("member_*.pt"))
-    if not paths:
-        raise FileNotFoundError(f"{run} has no checkpoints/member_*.pt: is it a training run "
-                                f"folder, and has it finished at least one episode?")
-    return paths
+    """The member checkpoints of training run folder ``run`` (an error if there are none)."""
+    return RunFolder(Path(run)).require_checkpoints()
 
 
 def learned_group(paths: list[Path], repeats: int, seed: int, device: str,
@@ -75,54 +70,126 @@ def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: Deplo
     return write_outputs(out, results, config, scene, groups)
 
 
-def deploy_from_arguments(args: argparse.Namespace) -> dict[str, Any]:
+BASELINE_POLICIES = ("random", "run-and-rotate")
+"""The reference policies ``deploy`` can run without a checkpoint."""
+
+
+@dataclass(frozen=True)
+class DeployRequest:
+    """One ``capillary deploy``: which policy, which robots and scene, for how long, where to.
+
+    Exactly one of ``run``, ``checkpoint`` and ``policy`` says what is deployed. Robots and scene
+    default to the checkpoint's training configuration (or the task and scene defaults for a
+    reference policy); the fields given here replace single values.
+    """
+
+    out: Path
+    """Output folder (``summary.json``, ``deploy.h5``)."""
+    run: Path | None = None
+    """A training run folder: deploy all its members."""
+    checkpoint: Path | None = None
+    """One member checkpoint (.pt)."""
+    policy: str | None = None
+    """A reference policy: "random" or "run-and-rotate"."""
+    radius_um: float | None = None
+    """Robot radius in µm; None keeps the checkpoint's (or the task default)."""
+    speed_bl_per_s: float | None = None
+    """Swim speed in body lengths per second; None keeps the checkpoint's."""
+    n_robots: int | None = None
+    """Robots per deployment; None keeps the checkpoint's."""
+    duration_s: float = 7200.0
+    """Simulated time per deployment in s."""
+    repeats: int = 1
+    """Deployments per policy."""
+    record_every_s: float = 1.0
+    """Interval of the recorded distances in s."""
+    record_particles_every_s: float | None = None
+    """Also record RBC positions and robot orientations at this interval (None: off)."""
+    seed: int = 0
+    """Deployment seed."""
+    transfer: bool = False
+    """Allow checkpoints trained for other robots, another geometry or other sources."""
+    geometry: str | None = None
+    """"default" or an image; None keeps the checkpoint's training geometry."""
+    flow: str | None = None
+    """A flow.h5; None solves the flow (cached)."""
+    sources_um: tuple[tuple[float, float], ...] = ()
+    """Chemical sources (x, y) in µm; empty keeps the checkpoint's (or the default source)."""
+    allow_unconverged_flow: bool = False
+    """Use a flow whose solve did not converge (warned about and recorded)."""
+    arch: str = "auto"
+    """Taichi backend: "auto", "cpu" or "cuda"."""
+    threads: int | None = None
+    """CPU threads (None: Taichi's default)."""
+    progress: bool = True
+    """Show progress bars."""
+
+    def __post_init__(self) -> None:
+        given = [name for name in ("run", "checkpoint", "policy") if getattr(self, name)]
+        require(len(given) == 1, "give exactly one of run (a training run folder), checkpoint "
+                f"(a member .pt) or policy ({' or '.join(BASELINE_POLICIES)}), got "
+                f"{given or 'none'}")
+        require(self.policy is None or self.policy in BASELINE_POLICIES,
+                f"policy must be one of {BASELINE_POLICIES}, got {self.policy!r}")
+        require(self.duration_s > 0, f"duration_s must be positive, got {self.duration_s}")
+        require(self.repeats >= 1, f"repeats must be at least 1, got {self.repeats}")
+        require(self.arch in ("auto", "cpu", "cuda"),
+                f"arch must be auto, cpu or cuda, got {self.arch!r}")
+        object.__setattr__(self, "out", Path(self.out))
+        object.__setattr__(self, "sources_um",
+                           tuple((float(x), float(y)) for x, y in self.sources_um))
+
+
+def deploy(request: DeployRequest) -> dict[str, Any]:
+    """Run the deployment ``request`` describes and write its outputs; returns the summary."""
     from taichi_capillary.field import SourcePlacementError
     from taichi_capillary.runtime import init_taichi, resolve_arch, torch_device
     from taichi_capillary.scene import build_scene, scene_geometry
 
     payloads, learned = [], None
-    device = "cuda" if resolve_arch(args.arch) == "cuda" else "cpu"
-    if args.run is not None or args.checkpoint is not None:
-        paths = run_checkpoints(args.run) if args.run is not None else [args.checkpoint]
-        learned, payloads = learned_group(paths, args.repeats, args.seed, device)
+    device = "cuda" if resolve_arch(request.arch) == "cuda" else "cpu"
+    if request.run is not None or request.checkpoint is not None:
+        paths = (run_checkpoints(request.run) if request.run is not None
+                 else [request.checkpoint])
+        learned, payloads = learned_group(paths, request.repeats, request.seed, device)
     trained = payloads[0]["config"] if payloads else None
     task_values = dict(trained["task"]) if trained else {}
-    task_values.update({k: v for k, v in {"radius_um": args.radius_um,
-                                          "speed_bl_per_s": args.speed_bl,
-                                          "n_robots": args.robots}.items() if v is not None})
+    task_values.update({k: v for k, v in {"radius_um": request.radius_um,
+                                          "speed_bl_per_s": request.speed_bl_per_s,
+                                          "n_robots": request.n_robots}.items() if v is not None})
     task = from_mapping(ChemotaxisConfig, task_values)
     scene_values = dict(trained["scene"]) if trained else {}
-    if args.geometry is not None:
-        scene_values["geometry"] = args.geometry
-    if args.flow is not None:
-        scene_values["flow"] = args.flow
-    if args.source:
-        scene_values["sources_um"] = tuple(tuple(s) for s in args.source)
-    if getattr(args, "allow_unconverged_flow", False):
+    scene_values.update({k: v for k, v in {"geometry": request.geometry,
+                                           "flow": request.flow}.items() if v is not None})
+    if request.sources_um:
+        scene_values["sources_um"] = request.sources_um
+    if request.allow_unconverged_flow:
         scene_values["allow_unconverged_flow"] = True
     scene_config = from_mapping(SceneConfig, scene_values)
     metrics = MetricsConfig(required_robots=math.ceil(0.8 * task.n_robots))
-    config = DeployConfig(duration_s=args.duration_s, repeats=args.repeats,
-                          record_every_s=args.record_every_s, seed=args.seed, task=task,
-                          metrics=metrics)
+    config = DeployConfig(duration_s=request.duration_s, repeats=request.repeats,
+                          record_every_s=request.record_every_s, seed=request.seed, task=task,
+                          metrics=metrics,
+                          record_particles_every_s=request.record_particles_every_s)
     if payloads:
-        check_transfer(payloads, task, scene_geometry(scene_config), args.transfer,
+        check_transfer(payloads, task, scene_geometry(scene_config), request.transfer,
                        sources_um=scene_config.sources_um)
-    init_taichi(args.arch, threads=args.threads)
+    init_taichi(request.arch, threads=request.threads)
     try:
-        scene = build_scene(scene_config, arch=args.arch, progress=not args.no_progress)
+        scene = build_scene(scene_config, arch=request.arch, progress=request.progress)
     except SourcePlacementError as error:
-        origin = "--source" if args.source else (
-            "the checkpoint's training scene" if payloads else "the default (119, 175) um")
+        origin = "--source" if request.sources_um else (
+            "the checkpoint's training scene" if payloads
+            else f"the default {DEFAULT_SOURCE_UM} um")
         raise ConfigError(f"{error}. The source(s) came from {origin}; give the sources of "
                           "this bed with --source X,Y (um, origin at the bottom-left, y up), "
                           "once per source") from None
     if learned is not None:
         groups = {"learned": learned}
     else:
-        groups = {args.policy: baseline_groups(args.seed, torch_device())[args.policy]}
-    return deploy_groups(groups, scene, config, torch_device(), Path(args.out),
-                         progress=not args.no_progress)
+        groups = {request.policy: baseline_groups(request.seed, torch_device())[request.policy]}
+    return deploy_groups(groups, scene, config, torch_device(), request.out,
+                         progress=request.progress)
 
 
 def replace_task(config: DeployConfig, **changes: Any) -> DeployConfig:
