@@ -150,10 +150,35 @@ def _taichi_minimum_image() -> Any:
     return minimum_image
 
 
+@lru_cache(maxsize=1)
+def _taichi_minimum_image_within() -> Any:
+    import taichi as ti
+
+    @ti.func
+    def minimum_image_within(d, period, periodic):
+        """Kernel form for the separation of two positions inside the domain (|d| < period,
+        as for wrapped particle positions): one fold by a whole period, no division (the
+        particle pair loops call it for every pair); ``d`` unchanged when ``periodic`` is 0.
+        Equals :func:`minimum_image_along` there, but at exact half-period ties."""
+        result = d
+        if periodic != 0:
+            half = 0.5 * period
+            if result > half:
+                result -= period
+            elif result < -half:
+                result += period
+        return result
+
+    return minimum_image_within
+
+
 def __getattr__(name: str) -> Any:
-    # ``minimum_image``: the @ti.func twin, built (importing taichi) on first use.
+    # ``minimum_image``, ``minimum_image_within``: the @ti.func twins, built (importing taichi)
+    # on first use.
     if name == "minimum_image":
         return _taichi_minimum_image()
+    if name == "minimum_image_within":
+        return _taichi_minimum_image_within()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

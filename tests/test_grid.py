@@ -5,7 +5,13 @@ import pytest
 import taichi as ti
 
 from taichi_capillary.geometry import default_geometry
-from taichi_capillary.grid import Grid, GridError, minimum_image, minimum_image_along
+from taichi_capillary.grid import (
+    Grid,
+    GridError,
+    minimum_image,
+    minimum_image_along,
+    minimum_image_within,
+)
 
 F64_1 = ti.types.ndarray(dtype=ti.f64, ndim=1)
 
@@ -73,3 +79,23 @@ def test_taichi_minimum_image_matches_numpy(taichi_cpu) -> None:
 def test_grid_rejects_unusable_descriptions_with_a_clear_message(keywords, message) -> None:
     with pytest.raises(GridError, match=message):
         Grid(**keywords)
+
+
+@ti.kernel
+def _fold_within(delta: F64_1, period: ti.f64, periodic: ti.i32, out: F64_1):
+    for k in delta:
+        out[k] = minimum_image_within(delta[k], period, periodic)
+
+
+def test_in_domain_minimum_image_of_the_kernels_matches_numpy(taichi_cpu) -> None:
+    # separations of two wrapped positions: |d| < period
+    rng = np.random.default_rng(11)
+    positions = rng.uniform(0.0, 9.5, size=(2, 301))
+    delta = positions[0] - positions[1]
+    delta = delta[np.abs(np.abs(delta) - 4.75) > 1e-6]
+    out = np.zeros_like(delta)
+    _fold_within(delta, 9.5, 1, out)
+    np.testing.assert_array_equal(out, minimum_image_along(delta, 9.5))
+    assert np.abs(out).max() <= 4.75
+    _fold_within(delta, 9.5, 0, out)  # a bounded axis is left alone
+    np.testing.assert_array_equal(out, delta)

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from taichi_capillary.grid import Grid
 from taichi_capillary.particles import kernels
 from taichi_capillary.particles.config import SystemConfig
 from taichi_capillary.particles.forces import fraction_for_force_numpy, held_force_numpy
@@ -170,13 +171,20 @@ class ParticleEngine(EngineInputs):
             grid = packed_grids(None, velocity, (ny, nx))
             normal = np.zeros((ny, nx, 2), dtype=np.float32)
             self.signed_distance = None
+        # The lattice the walls, flow and field live on (None for the wall-free box without a
+        # flow, whose size comes from the config): sizes and periods are read from it.
+        self.grid: Grid | None = None
+        if geometry is not None:
+            self.grid = getattr(geometry, "grid", None) or Grid.of_shape(
+                (ny, nx), self.dx_um, periodic_x=False, periodic_y=True)
+        elif velocity is not None:
+            self.grid = Grid.of_shape((ny, nx), self.dx_um, periodic_x=True, periodic_y=True)
         self.nx, self.ny = nx, ny
-        if geometry is None and velocity is None:
+        if self.grid is None:
             self.width_um = self.config.open_box_width_um
             self.height_um = self.config.open_box_height_um
         else:
-            self.width_um = nx * self.dx_um
-            self.height_um = ny * self.dx_um
+            self.width_um, self.height_um = self.grid.width_um, self.grid.height_um
         if geometry is None:
             self.lumen_area_um2 = self.width_um * self.height_um
         self.has_grid = 1 if (self.has_walls or velocity is not None) else 0

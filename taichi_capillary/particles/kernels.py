@@ -37,6 +37,7 @@ turn step omega dt rad, flow step flow_scale v dt µm, unused). Counters ``[E, 4
 
 import taichi as ti
 
+from taichi_capillary.grid import minimum_image_within
 from taichi_capillary.particles.forces import (
     SIGMA_OVER_CUTOFF,
     bond_force,
@@ -78,19 +79,6 @@ F64_3 = ti.types.ndarray(dtype=ti.f64, ndim=3)
 
 
 @ti.func
-def minimum_image(delta, period, periodic):
-    """Shortest periodic separation along one axis (``periodic`` nonzero) or ``delta``."""
-    result = delta
-    if periodic != 0:
-        half = 0.5 * period
-        if result > half:
-            result -= period
-        elif result < -half:
-            result += period
-    return result
-
-
-@ti.func
 def wrap(value, period):
     """Wrap into [0, period); returns (wrapped value, image shift in periods: -1, 0, +1)."""
     wrapped = value
@@ -128,8 +116,8 @@ def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
         yi = position[e, i, 1]
         ai = params[e, i, 0] + skin
         for j in range(i + 1, n):
-            dx = minimum_image(position[e, j, 0] - xi, width, periodic_x)
-            dy = minimum_image(position[e, j, 1] - yi, height, 1)
+            dx = minimum_image_within(position[e, j, 0] - xi, width, periodic_x)
+            dy = minimum_image_within(position[e, j, 1] - yi, height, 1)
             reach = ai + params[e, j, 0]
             if ti.static(bonds):
                 if i >= first_bonded:  # and j > i: a blockage pair
@@ -159,8 +147,8 @@ def max_displacement_sq(e, position: F64_3, reference: F64_3, width, height, per
     """Largest squared displacement of a particle of env ``e`` since the last list build."""
     largest = ti.cast(0.0, ti.f64)
     for i in range(position.shape[1]):
-        dx = minimum_image(position[e, i, 0] - reference[e, i, 0], width, periodic_x)
-        dy = minimum_image(position[e, i, 1] - reference[e, i, 1], height, 1)
+        dx = minimum_image_within(position[e, i, 0] - reference[e, i, 0], width, periodic_x)
+        dy = minimum_image_within(position[e, i, 1] - reference[e, i, 1], height, 1)
         largest = ti.max(largest, dx * dx + dy * dy)
     return largest
 
@@ -194,8 +182,8 @@ def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
             j = k
             if not scan_all:
                 j = neighbours[e, i, k]
-            dx = ti.cast(minimum_image(position[e, j, 0] - xi, width, periodic_x), ti.f32)
-            dy = ti.cast(minimum_image(position[e, j, 1] - yi, height, 1), ti.f32)
+            dx = ti.cast(minimum_image_within(position[e, j, 0] - xi, width, periodic_x), ti.f32)
+            dy = ti.cast(minimum_image_within(position[e, j, 1] - yi, height, 1), ti.f32)
             cutoff = ai + params[e, j, 0]
             if ti.static(bonds):
                 if i >= first_bonded and j >= first_bonded:
@@ -432,8 +420,8 @@ def advance_environment(
                 cached[4 * i + 1] = fy
                 cached[4 * i + 2] = ux
                 cached[4 * i + 3] = uy
-            dx = minimum_image(x - reference[e, i, 0], width, periodic_x)
-            dy = minimum_image(y - reference[e, i, 1], height, 1)
+            dx = minimum_image_within(x - reference[e, i, 0], width, periodic_x)
+            dy = minimum_image_within(y - reference[e, i, 1], height, 1)
             largest = ti.max(largest, dx * dx + dy * dy)
         if 4.0 * largest > skin * skin:
             counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
@@ -555,16 +543,16 @@ def place_kernel(
                             ok = 0
                     if ok != 0:
                         for j in range(i):
-                            dx = minimum_image(position[e, j, 0] - x, width, periodic_x)
-                            dy = minimum_image(position[e, j, 1] - y, height, 1)
+                            dx = minimum_image_within(position[e, j, 0] - x, width, periodic_x)
+                            dy = minimum_image_within(position[e, j, 1] - y, height, 1)
                             reach = radius + params[e, j, 0]
                             if dx * dx + dy * dy < reach * reach:
                                 ok = 0
                                 break
                     if ok != 0:
                         for j in range(first_fixed, n):
-                            dx = minimum_image(position[e, j, 0] - x, width, periodic_x)
-                            dy = minimum_image(position[e, j, 1] - y, height, 1)
+                            dx = minimum_image_within(position[e, j, 0] - x, width, periodic_x)
+                            dy = minimum_image_within(position[e, j, 1] - y, height, 1)
                             reach = radius + params[e, j, 0]
                             if dx * dx + dy * dy < reach * reach:
                                 ok = 0

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from taichi_capillary.grid import minimum_image_along
 from taichi_capillary.particles.rng import (
     normal_pair_numpy,
     philox4x32_numpy,
@@ -205,9 +206,7 @@ def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robo
 
 
 def _minimum_image(delta: np.ndarray, period: float, periodic: bool) -> np.ndarray:
-    if not periodic:
-        return delta
-    return delta - period * np.round(delta / period)
+    return minimum_image_along(delta, period) if periodic else delta
 
 
 def wca_force(r: np.ndarray, cutoff: np.ndarray, epsilon: float, hold: float) -> np.ndarray:
