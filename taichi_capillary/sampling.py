@@ -83,6 +83,20 @@ def grid_stencil(x_um, y_um, inv_dx, nx, ny, periodic_x):
 
 
 @ti.func
+def bilinear_weights(t_x, t_y):
+    """The four bilinear weights (w00, w10, w01, w11) of a stencil's fractions."""
+    return (1.0 - t_x) * (1.0 - t_y), t_x * (1.0 - t_y), (1.0 - t_x) * t_y, t_x * t_y
+
+
+@ti.func
+def weighted_component(grid: ti.template(), j0, j1, i0, i1, c: ti.template(), w00, w10, w01,
+                       w11):
+    """Component ``c`` of a ``[ny, nx, C]`` grid combined with the bilinear weights."""
+    return (w00 * grid[j0, i0, c] + w10 * grid[j0, i1, c]
+            + w01 * grid[j1, i0, c] + w11 * grid[j1, i1, c])
+
+
+@ti.func
 def periodic_y_stencil(x_um, y_um, dx_um, nx, ny):
     """:func:`grid_stencil` (x clamped) at any y: y is wrapped into [0, H) first.
 
@@ -115,14 +129,9 @@ def bilinear_periodic_y_batch(grid: ti.template(), b, x_um, y_um, dx_um):
 def bilinear_periodic_y_vec2(grid: ti.template(), x_um, y_um, dx_um):
     """Bilinear 2-vector of a two-component grid ``[ny, nx, 2]`` (e.g. the flow u_x, u_y)."""
     i0, i1, j0, j1, t_x, t_y = periodic_y_stencil(x_um, y_um, dx_um, grid.shape[1], grid.shape[0])
-    w00 = (1.0 - t_x) * (1.0 - t_y)
-    w10 = t_x * (1.0 - t_y)
-    w01 = (1.0 - t_x) * t_y
-    w11 = t_x * t_y
-    first = (w00 * grid[j0, i0, 0] + w10 * grid[j0, i1, 0]
-             + w01 * grid[j1, i0, 0] + w11 * grid[j1, i1, 0])
-    second = (w00 * grid[j0, i0, 1] + w10 * grid[j0, i1, 1]
-              + w01 * grid[j1, i0, 1] + w11 * grid[j1, i1, 1])
+    w00, w10, w01, w11 = bilinear_weights(t_x, t_y)
+    first = weighted_component(grid, j0, j1, i0, i1, 0, w00, w10, w01, w11)
+    second = weighted_component(grid, j0, j1, i0, i1, 1, w00, w10, w01, w11)
     return ti.Vector([first, second])
 
 

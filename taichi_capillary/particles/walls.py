@@ -23,7 +23,12 @@ import numpy as np
 import taichi as ti
 from scipy import ndimage
 
-from taichi_capillary.sampling import bilinear_periodic_y_numpy, grid_stencil
+from taichi_capillary.sampling import (
+    bilinear_periodic_y_numpy,
+    bilinear_weights,
+    grid_stencil,
+    weighted_component,
+)
 
 FAR_FROM_WALL_UM = 1.0e6
 """Signed distance used where there are no walls (open box)."""
@@ -124,23 +129,15 @@ def sample_wall_and_flow_within(grid: ti.template(), normal: ti.template(), x_um
     the push-back there."""
     i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
                                             periodic_x)
-    w00 = (1.0 - t_x) * (1.0 - t_y)
-    w10 = t_x * (1.0 - t_y)
-    w01 = (1.0 - t_x) * t_y
-    w11 = t_x * t_y
-    d = (w00 * grid[j0, i0, 0] + w10 * grid[j0, i1, 0]
-         + w01 * grid[j1, i0, 0] + w11 * grid[j1, i1, 0])
-    ux = (w00 * grid[j0, i0, 1] + w10 * grid[j0, i1, 1]
-          + w01 * grid[j1, i0, 1] + w11 * grid[j1, i1, 1])
-    uy = (w00 * grid[j0, i0, 2] + w10 * grid[j0, i1, 2]
-          + w01 * grid[j1, i0, 2] + w11 * grid[j1, i1, 2])
+    w00, w10, w01, w11 = bilinear_weights(t_x, t_y)
+    d = weighted_component(grid, j0, j1, i0, i1, 0, w00, w10, w01, w11)
+    ux = weighted_component(grid, j0, j1, i0, i1, 1, w00, w10, w01, w11)
+    uy = weighted_component(grid, j0, j1, i0, i1, 2, w00, w10, w01, w11)
     nx = 0.0
     ny = 0.0
     if d < reach:
-        nx = (w00 * normal[j0, i0, 0] + w10 * normal[j0, i1, 0]
-              + w01 * normal[j1, i0, 0] + w11 * normal[j1, i1, 0])
-        ny = (w00 * normal[j0, i0, 1] + w10 * normal[j0, i1, 1]
-              + w01 * normal[j1, i0, 1] + w11 * normal[j1, i1, 1])
+        nx = weighted_component(normal, j0, j1, i0, i1, 0, w00, w10, w01, w11)
+        ny = weighted_component(normal, j0, j1, i0, i1, 1, w00, w10, w01, w11)
         nx, ny = unit_normal(nx, ny)
     return d, nx, ny, ux, uy
 
@@ -150,16 +147,10 @@ def sample_packed(grid: ti.template(), x_um, y_um, inv_dx, periodic_x):
     """(signed distance, u_x, u_y) bilinearly interpolated from the packed grid ``[ny, nx, 4]``."""
     i0, i1, j0, j1, t_x, t_y = grid_stencil(x_um, y_um, inv_dx, grid.shape[1], grid.shape[0],
                                             periodic_x)
-    w00 = (1.0 - t_x) * (1.0 - t_y)
-    w10 = t_x * (1.0 - t_y)
-    w01 = (1.0 - t_x) * t_y
-    w11 = t_x * t_y
-    d = (w00 * grid[j0, i0, 0] + w10 * grid[j0, i1, 0]
-         + w01 * grid[j1, i0, 0] + w11 * grid[j1, i1, 0])
-    ux = (w00 * grid[j0, i0, 1] + w10 * grid[j0, i1, 1]
-          + w01 * grid[j1, i0, 1] + w11 * grid[j1, i1, 1])
-    uy = (w00 * grid[j0, i0, 2] + w10 * grid[j0, i1, 2]
-          + w01 * grid[j1, i0, 2] + w11 * grid[j1, i1, 2])
+    w00, w10, w01, w11 = bilinear_weights(t_x, t_y)
+    d = weighted_component(grid, j0, j1, i0, i1, 0, w00, w10, w01, w11)
+    ux = weighted_component(grid, j0, j1, i0, i1, 1, w00, w10, w01, w11)
+    uy = weighted_component(grid, j0, j1, i0, i1, 2, w00, w10, w01, w11)
     return d, ux, uy
 
 
