@@ -196,11 +196,12 @@ init_taichi("cpu", threads=threads)
 torch.set_num_threads(threads)
 from taichi_capillary.geometry import resolve_geometry
 from taichi_capillary.particles import SystemConfig
+from taichi_capillary.flow import DEFAULT_DEPTH_UM
 from taichi_capillary.scene import cached_flow
 sys.path.insert(0, {benchmarks!r})
 from particles import taichi_case
 geometry = resolve_geometry(None)
-flow = cached_flow(geometry, depth_um=7.94, arch="cpu")
+flow = cached_flow(geometry, depth_um=DEFAULT_DEPTH_UM, arch="cpu")
 rate, cores, engine = taichi_case(SystemConfig(), geometry, flow, envs, calls)
 print("RATE", rate, rate / cores)  # per wall second, per CPU second of the process
 """
@@ -253,6 +254,7 @@ def main() -> None:
         baseline_ratio(args.baseline, args)
         return
     torch.set_num_threads(args.threads)
+    from taichi_capillary.flow import DEFAULT_DEPTH_UM
     from taichi_capillary.geometry import resolve_geometry
     from taichi_capillary.particles import SystemConfig
     from taichi_capillary.runtime import init_taichi
@@ -260,7 +262,7 @@ def main() -> None:
 
     init_taichi("cpu", threads=args.threads)
     geometry = resolve_geometry(None)
-    flow = cached_flow(geometry, depth_um=7.94, arch="cpu")
+    flow = cached_flow(geometry, depth_um=DEFAULT_DEPTH_UM, arch="cpu")
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at start; "
           f"threads {args.threads}")
     config = SystemConfig()

@@ -12,6 +12,7 @@ from typing import Any
 from taichi_capillary.applications.blockages import ARRANGEMENTS, BlockageConfig
 from taichi_capillary.applications.leak import LeakConfig
 from taichi_capillary.config import ConfigError, from_mapping, require
+from taichi_capillary.flow import DEFAULT_DEPTH_UM
 
 FLOW_MODES = ("resolved", "fixed")
 HEURISTIC_POLICY = "run-and-rotate"
@@ -83,7 +84,7 @@ class UnblockingConfig:
     """"default" for the built-in bed, or the path of a binarised image."""
     geometry_um_per_px: float | None = None
     """Pixel size of an image geometry (None: the loader's default width)."""
-    depth_um: float | None = 7.94
+    depth_um: float | None = DEFAULT_DEPTH_UM
     """Slab depth of the LB depth friction (None: pure 2-D)."""
     precision: str = "f32"
     """Precision of the lattice-Boltzmann solves."""
