@@ -40,17 +40,14 @@ def _wca_force_over_r(r2, sigma2, epsilon):
 
 
 @ti.func
-def pair_force(dx, dy, cutoff, epsilon, extrapolation):
-    """WCA force on particle i from particle j, where (dx, dy) = r_j - r_i (minimum image).
-
-    ``cutoff`` is a_i + a_j. Returns (fx, fy) in kT/µm; zero at or beyond the cutoff.
-    """
+def _held_lj_force(dx, dy, sigma2, cutoff2, epsilon, extrapolation):
+    """Lennard-Jones force on i from j, (dx, dy) = r_j - r_i, truncated at ``cutoff2`` (squared)
+    and held below ``extrapolation`` sigma: the WCA pair force (cutoff at the minimum) and the
+    bond force (cutoff beyond it) differ only in their cutoff. Returns (fx, fy)."""
     fx = 0.0
     fy = 0.0
     r2 = dx * dx + dy * dy
-    cutoff2 = cutoff * cutoff
     if r2 < cutoff2 and r2 > 0.0:
-        sigma2 = cutoff2 * SIGMA_OVER_CUTOFF_SQ
         limit2 = sigma2 * extrapolation * extrapolation
         scale = 0.0
         if r2 >= limit2:
@@ -63,27 +60,26 @@ def pair_force(dx, dy, cutoff, epsilon, extrapolation):
 
 
 @ti.func
+def pair_force(dx, dy, cutoff, epsilon, extrapolation):
+    """WCA force on particle i from particle j, where (dx, dy) = r_j - r_i (minimum image).
+
+    ``cutoff`` is a_i + a_j. Returns (fx, fy) in kT/µm; zero at or beyond the cutoff.
+    """
+    cutoff2 = cutoff * cutoff
+    return _held_lj_force(dx, dy, cutoff2 * SIGMA_OVER_CUTOFF_SQ, cutoff2, epsilon,
+                          extrapolation)
+
+
+@ti.func
 def bond_force(dx, dy, contact, cutoff_sigma, epsilon, extrapolation):
     """Lennard-Jones bond force on blockage i from blockage j, (dx, dy) = r_j - r_i (minimum
     image): ``V = 4 eps [(s/r)^12 - (s/r)^6] - V(r_c)`` with ``s = contact 2^(-1/6)``
     (``contact`` = a_i + a_j, the potential's minimum) and ``r_c = cutoff_sigma s``; repulsive
     inside the minimum, attractive beyond it, zero at and beyond r_c (the shift changes no force).
     Held below ``extrapolation`` s like :func:`pair_force`. Returns (fx, fy) in kT/µm."""
-    fx = 0.0
-    fy = 0.0
-    r2 = dx * dx + dy * dy
     sigma2 = contact * contact * SIGMA_OVER_CUTOFF_SQ
-    cutoff2 = sigma2 * cutoff_sigma * cutoff_sigma
-    if r2 < cutoff2 and r2 > 0.0:
-        limit2 = sigma2 * extrapolation * extrapolation
-        scale = 0.0
-        if r2 >= limit2:
-            scale = _wca_force_over_r(r2, sigma2, epsilon)
-        else:
-            scale = _wca_force_over_r(limit2, sigma2, epsilon) * ti.sqrt(limit2 / r2)
-        fx = -scale * dx
-        fy = -scale * dy
-    return fx, fy
+    return _held_lj_force(dx, dy, sigma2, sigma2 * cutoff_sigma * cutoff_sigma, epsilon,
+                          extrapolation)
 
 
 @ti.func

@@ -491,6 +491,22 @@ def advance_kernel(
                 bond_cutoff_sigma, bond_epsilon, sense, field, field_inv_dx, sensed)
 
 
+@ti.func
+def overlaps_any(position: F64_3, params: F32_3, e, first, last, x, y, radius, width,
+                 height, periodic_x):
+    """1 when a disc of ``radius`` at (x, y) overlaps particle j of env e for some j in
+    [first, last) (minimum image), else 0."""
+    found = 0
+    for j in range(first, last):
+        dx = minimum_image_within(position[e, j, 0] - x, width, periodic_x)
+        dy = minimum_image_within(position[e, j, 1] - y, height, 1)
+        reach = radius + params[e, j, 0]
+        if dx * dx + dy * dy < reach * reach:
+            found = 1
+            break
+    return found
+
+
 @ti.kernel
 def place_kernel(
     position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2, params: F32_3,
@@ -542,21 +558,11 @@ def place_kernel(
                         if d < radius:
                             ok = 0
                     if ok != 0:
-                        for j in range(i):
-                            dx = minimum_image_within(position[e, j, 0] - x, width, periodic_x)
-                            dy = minimum_image_within(position[e, j, 1] - y, height, 1)
-                            reach = radius + params[e, j, 0]
-                            if dx * dx + dy * dy < reach * reach:
-                                ok = 0
-                                break
+                        ok = 1 - overlaps_any(position, params, e, 0, i, x, y, radius, width,
+                                              height, periodic_x)
                     if ok != 0:
-                        for j in range(first_fixed, n):
-                            dx = minimum_image_within(position[e, j, 0] - x, width, periodic_x)
-                            dy = minimum_image_within(position[e, j, 1] - y, height, 1)
-                            reach = radius + params[e, j, 0]
-                            if dx * dx + dy * dy < reach * reach:
-                                ok = 0
-                                break
+                        ok = 1 - overlaps_any(position, params, e, first_fixed, n, x, y, radius,
+                                              width, height, periodic_x)
                     if ok != 0:
                         position[e, i, 0] = x
                         position[e, i, 1] = y
