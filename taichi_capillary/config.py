@@ -59,7 +59,7 @@ def from_mapping(cls: type[T], values: Mapping[str, Any] | None = None, **overri
         if dataclasses.is_dataclass(annotation) and isinstance(value, Mapping):
             default = _field_default(fields[name])
             base = to_dict(default) if dataclasses.is_dataclass(default) else {}
-            value = from_mapping(annotation, _deep_merge(base, value))  # type: ignore[arg-type]
+            value = from_mapping(annotation, merge_nested(base, value))  # type: ignore[arg-type]
         else:
             value = _coerce(value, annotation, name)
         kwargs[name] = value
@@ -74,11 +74,13 @@ def _field_default(item: dataclasses.Field) -> Any:
     return None
 
 
-def _deep_merge(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+def merge_nested(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+    """``base`` updated by ``update``, nested mappings merged key by key (a preset's table
+    keeps the keys an override does not name)."""
     merged = dict(base)
     for key, value in update.items():
         if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
-            merged[key] = _deep_merge(merged[key], value)
+            merged[key] = merge_nested(merged[key], value)
         else:
             merged[key] = value
     return merged

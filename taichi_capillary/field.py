@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 from typing import Any, Literal
 
@@ -145,11 +144,6 @@ class ChemicalField(OnGrid):
                 f"distance_per_source_um has shape {self.distance_per_source_um.shape}, "
                 f"expected {(len(self.sources_um), *shape)}"
             )
-
-    @cached_property
-    def grid(self) -> Grid:
-        """The fine lattice (``mask.shape == grid.shape``), walls in x, periodic in y."""
-        return Grid.of_shape(self.mask.shape, self.dx_um, periodic_x=False, periodic_y=True)
 
     def sample(self, x_um: np.ndarray | float, y_um: np.ndarray | float) -> np.ndarray:
         """Bilinear f at positions (µm), periodic in y (NumPy twin of the particle engine's)."""

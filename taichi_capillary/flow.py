@@ -14,13 +14,12 @@ import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from taichi_capillary.config import require, to_dict
-from taichi_capillary.grid import Grid, OnGrid
+from taichi_capillary.grid import OnGrid
 
 DEFAULT_DEPTH_UM = 7.94
 """Depth of the paper's slab (20 lattice units at 200/504 µm per pixel)."""
@@ -128,11 +127,6 @@ class FlowField(OnGrid):
     def speed(self) -> np.ndarray:
         """Normalised speed |u| [j, i]."""
         return np.hypot(self.velocity[..., 0], self.velocity[..., 1])
-
-    @cached_property
-    def grid(self) -> Grid:
-        """The lattice (``mask.shape == grid.shape``), walls in x, periodic in y."""
-        return Grid.of_shape(self.mask.shape, self.dx_um, periodic_x=False, periodic_y=True)
 
 
 def flow_from_lattice(result: Any, dx_um: float, solver_config: Any,

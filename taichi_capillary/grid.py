@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -185,14 +185,15 @@ def __getattr__(name: str) -> Any:
 class OnGrid:
     """Sizes of a value laid out on a :class:`Grid` (geometry, flow, chemical field).
 
-    A class mixes this in and provides ``grid``; ``nx``, ``ny``, ``shape``, ``width_um``,
-    ``height_um`` and ``cell_centre_um`` are then read from it, written once here.
+    A class mixes this in and has ``mask`` ([j, i]) and ``dx_um``; its ``grid`` (walls in x,
+    periodic in y) and ``nx``, ``ny``, ``shape``, ``width_um``, ``height_um`` and
+    ``cell_centre_um`` are then read from it, written once here.
     """
 
-    @property
+    @cached_property
     def grid(self) -> Grid:
-        """The lattice this value lives on."""
-        raise NotImplementedError(f"{type(self).__name__} must define its grid")
+        """The lattice: ``mask.shape == grid.shape``, walls in x, periodic in y."""
+        return Grid.of_shape(self.mask.shape, self.dx_um, periodic_x=False, periodic_y=True)
 
     @property
     def nx(self) -> int:

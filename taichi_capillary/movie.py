@@ -154,9 +154,11 @@ def load_movie_data(folder: str | Path, group: str | None = None,
         config = json.loads(handle.attrs["config"]) if "config" in handle.attrs else {}
     height = mask.shape[0] * dx_um
     if recorded:
-        # robots at the recorded distance frame nearest to each particle frame (the same
-        # time when record_every_s divides record_particles_every_s)
-        index = np.clip(np.searchsorted(time_s, frame_time - 1e-9), 0, len(time_s) - 1)
+        # robots at the recorded distance frame nearest in time to each particle frame (the
+        # same time when record_every_s divides record_particles_every_s)
+        after = np.clip(np.searchsorted(time_s, frame_time), 1, len(time_s) - 1)
+        earlier = (frame_time - time_s[after - 1]) <= (time_s[after] - frame_time)
+        index = np.where(earlier, after - 1, after) if len(time_s) > 1 else np.zeros_like(after)
         robots = positions[index]
     else:
         frame_time, rbc, orientation, robots = time_s, None, None, positions

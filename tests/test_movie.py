@@ -74,7 +74,9 @@ def test_particles_are_drawn_at_their_recorded_positions(deployment) -> None:
         angle = data.robot_orientation_rad[10]
         behind = robots - 0.6 * data.robot_radius_um * np.stack([np.cos(angle),
                                                                  np.sin(angle)], -1)
-        for k in np.nonzero(robot_gaps.min(axis=1) > 4.0)[0]:  # away from the black tick
+        apart = np.nonzero(robot_gaps.min(axis=1) > 4.0)[0]
+        assert len(apart) >= 1  # at least one robot pixel is checked
+        for k in apart:  # away from the black tick
             row, column = renderer.pixel_of(*behind[k])
             assert blue[row, column] > red[row, column] + 40, (k, frame[row, column])
         # frames differ as the particles move

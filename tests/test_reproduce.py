@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from taichi_capillary.config import ConfigError
-from taichi_capillary.reproduce import STAGES, ReproduceConfig, reproduce
+from taichi_capillary.reproduce import ReproduceConfig, reproduce
 from taichi_capillary.reproduce.runner import (
     MARKER,
     choose_showcase_checkpoint,
@@ -175,7 +175,6 @@ def test_bad_reproduce_settings_say_what_is_wrong(tmp_path) -> None:
         ReproduceConfig(skip=("training",))
     with pytest.raises(ConfigError, match="no such folder"):
         ReproduceConfig(reuse={"phase_diagram": str(tmp_path / "absent")})
-    assert set(STAGES) >= {"phase_diagram", "transfer", "strategies", "deployment"}
 
 
 def test_command_line_parses_reuse_and_rejects_malformed_pairs(tmp_path) -> None:

@@ -283,14 +283,6 @@ def embed(features: np.ndarray, config: StrategyConfig) -> tuple[np.ndarray, flo
     return np.asarray(embedding, dtype=np.float64), perplexity
 
 
-def _wilson(successes: int, trials: int) -> tuple[float, float]:
-    from taichi_capillary.sweeps.results import wilson_interval
-
-    low, high = wilson_interval(successes, trials)
-    # exact ends where the count is 0 or all (the formula leaves rounding residue there)
-    return (0.0 if successes == 0 else low), (1.0 if successes == trials > 0 else high)
-
-
 def expected_success(members: dict[str, np.ndarray]) -> np.ndarray:
     """Per member: success fraction of the *other* deployed members at its (radius, speed)
     point (NaN when not deployed or alone at its point)."""
@@ -316,7 +308,9 @@ def _success_stats(mask: np.ndarray, members: dict[str, np.ndarray],
     chosen = mask & members["deployed"]
     trials = int(chosen.sum())
     successes = int(np.nansum(members["success"][chosen]))
-    low, high = _wilson(successes, trials)
+    from taichi_capillary.sweeps.results import wilson_interval
+
+    low, high = wilson_interval(successes, trials)
     values = expected[chosen]
     return {"deployed": trials, "successes": successes,
             "success_fraction": successes / trials if trials else math.nan,

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from taichi_capillary.applications.leak import LeakConfig, LeakSolver
-from taichi_capillary.config import ConfigError, from_mapping, require, to_dict
+from taichi_capillary.config import ConfigError, from_mapping, merge_nested, require, to_dict
 
 POLICIES = ("run-and-rotate", "learned")
 
@@ -125,7 +125,7 @@ def blocking_preset(name: str, **overrides: Any) -> BlockingConfig:
     if name not in PRESETS:
         raise ConfigError(f"unknown blocking preset {name!r}; choose one of {sorted(PRESETS)}")
     given = {key: value for key, value in overrides.items() if value is not None}
-    return from_mapping(BlockingConfig, {**PRESETS[name], **given})
+    return from_mapping(BlockingConfig, merge_nested(PRESETS[name], given))
 
 
 def settled_frames(time_s: np.ndarray, config: BlockingConfig) -> np.ndarray:

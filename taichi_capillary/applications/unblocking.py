@@ -59,6 +59,7 @@ from taichi_capillary.applications.unblocking_config import (
     unblocking_preset,
 )
 from taichi_capillary.config import from_mapping, to_dict
+from taichi_capillary.flow import FlowConfig
 from taichi_capillary.io import atomic_h5, code_version, write_json
 
 # -- the policy ---------------------------------------------------------------------------------
@@ -121,7 +122,9 @@ class _Arrangement:
         self.blockage_initial = np.concatenate(plugs)
         depth_lu = None if config.depth_um is None else um_to_lattice(config.depth_um,
                                                                       geometry.dx_um)
-        self.leak = LeakSolver(geometry.mask, geometry.dx_um, 0.2, 5e-6, depth_lu,
+        flow_settings = FlowConfig()  # the lattice viscosity and body force of `capillary lbm`
+        self.leak = LeakSolver(geometry.mask, geometry.dx_um, flow_settings.viscosity_lu,
+                               flow_settings.force_lu, depth_lu,
                                config.precision, config.leak)
         free_flow = flow_from_lattice(self.leak.free, geometry.dx_um, self.leak.free_settings)
         self.free_speed = np.linalg.norm(free_flow.velocity, axis=-1)

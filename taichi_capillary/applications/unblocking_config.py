@@ -5,13 +5,12 @@ See ``taichi_capillary.applications.unblocking`` for the protocol.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from typing import Any
 
 from taichi_capillary.applications.blockages import ARRANGEMENTS, BlockageConfig
 from taichi_capillary.applications.leak import LeakConfig
-from taichi_capillary.config import ConfigError, from_mapping, require
+from taichi_capillary.config import ConfigError, from_mapping, merge_nested, require
 from taichi_capillary.flow import DEFAULT_DEPTH_UM
 
 FLOW_MODES = ("resolved", "fixed")
@@ -152,10 +151,5 @@ def unblocking_preset(name: str, **overrides: Any) -> UnblockingConfig:
     merge into the preset's)."""
     if name not in PRESETS:
         raise ConfigError(f"unknown unblocking preset {name!r}; choose one of {sorted(PRESETS)}")
-    values = json.loads(json.dumps(PRESETS[name]))
-    for key, value in overrides.items():
-        if isinstance(value, dict) and isinstance(values.get(key), dict):
-            values[key] = {**values[key], **value}
-        elif value is not None:
-            values[key] = value
-    return UnblockingConfig.from_dict(values)
+    given = {key: value for key, value in overrides.items() if value is not None}
+    return UnblockingConfig.from_dict(merge_nested(PRESETS[name], given))

@@ -207,7 +207,8 @@ class ChemotaxisVectorEnv(VectorEnv):
         self._episode_return += reward.to(torch.float64)
         self._episode_length += 1
         info: dict[str, Any] = {"distance_um": self._out(self._distance())}
-        if bool(truncated.any()):  # all of them: the beds run in lock step
+        # all of them at once (the beds run in lock step): known on the host, no device read
+        if self._episode_length == self.config.decisions_per_episode:
             if self.episode_statistics:
                 info["episode"] = self._episode_info()
                 info["_episode"] = self._out(truncated.clone())

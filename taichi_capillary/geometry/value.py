@@ -7,11 +7,10 @@ Image files have row 0 at the top; ``Geometry.from_image_rows`` / ``to_image_row
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
-from taichi_capillary.grid import Grid, OnGrid
+from taichi_capillary.grid import OnGrid
 
 DEFAULT_WIDTH_UM = 200.0
 """Width of the built-in default bed in µm (504 px, so dx = 200/504 µm)."""
@@ -43,11 +42,6 @@ class Geometry(OnGrid):
             raise ValueError(f"mask must be 2-D [j, i], got shape {self.mask.shape}")
         if self.dx_um <= 0:
             raise ValueError(f"dx_um must be positive, got {self.dx_um}")
-
-    @cached_property
-    def grid(self) -> Grid:
-        """The lattice: ``mask.shape == grid.shape``, walls in x, periodic in y."""
-        return Grid.of_shape(self.mask.shape, self.dx_um, periodic_x=False, periodic_y=True)
 
     @property
     def fluid_fraction(self) -> float:

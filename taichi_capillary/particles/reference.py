@@ -119,7 +119,7 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
              else np.broadcast_to(np.asarray(seed, dtype=np.int64), (n_envs,)).copy())
     radius = np.full((n_envs, n), float(config.rbc_radius_um))
     radius[:, :robots] = radius_env[:, None]
-    blockages = int(getattr(config, "n_blockages", 0))
+    blockages = int(config.n_blockages)
     first_bonded = n - blockages
     if blockages:
         radius[:, first_bonded:] = float(config.blockage_radius_um)
@@ -162,8 +162,8 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
         cap_fraction=float(config.displacement_cap_fraction),
         pushback_fraction=float(config.wall_pushback_fraction),
         rotate_passive=bool(config.rbc_rotational_diffusion), first_bonded=first_bonded,
-        bond_epsilon=float(getattr(config, "bond_epsilon_kt", 0.0)),
-        bond_cutoff_sigma=float(getattr(config, "bond_cutoff_sigma", 2.5)))
+        bond_epsilon=float(config.bond_epsilon_kt),
+        bond_cutoff_sigma=float(config.bond_cutoff_sigma))
 
 
 def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robots: int,
