@@ -322,10 +322,12 @@ def geodesic_distance_um(
     """
     grid = Grid.of_shape(fine_mask.shape, dx_um, periodic_y=periodic_y)
     radius_um = max(start_radius_um, dx_um)
-    centre_x, centre_y = grid.cell_centres_um()
-    delta = grid.minimum_image_um(np.stack([centre_x - source_um[0], centre_y - source_um[1]],
-                                           axis=-1))
-    euclidean = np.hypot(delta[..., 0], delta[..., 1])
+    # offsets of the cell centres from the source along each axis, broadcast to [ny, nx]
+    x = (np.arange(grid.nx) + 0.5) * dx_um - source_um[0]
+    y = (np.arange(grid.ny) + 0.5) * dx_um - source_um[1]
+    if periodic_y:
+        y = minimum_image_along(y, grid.height_um)
+    euclidean = np.hypot(x[None, :], y[:, None])
     phi = euclidean - radius_um
     walls = fine_mask == 0
     solution = skfmm.distance(np.ma.MaskedArray(phi, mask=walls), dx=dx_um, order=2,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from taichi_capillary.deployment import metrics
 from taichi_capillary.geometry import Geometry, GeometryError, vessel_runs
 
 Source = tuple[float, float]
@@ -66,8 +67,4 @@ def nearest_source_distance_um(positions_um: np.ndarray, sources_um: np.ndarray,
         raise ValueError(f"positions_um must be [..., 2] (x, y), got shape {points.shape}")
     if not flags.any():
         return np.full(points.shape[:-1], np.inf)
-    chosen = sources[flags]
-    dx = points[..., None, 0] - chosen[:, 0]
-    dy = points[..., None, 1] - chosen[:, 1]
-    dy -= height_um * np.round(dy / height_um)
-    return np.hypot(dx, dy).min(axis=-1)
+    return metrics.nearest_source_distance_um(points, sources[flags], height_um)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from taichi_capillary.applications.leak import LeakConfig
 from taichi_capillary.commands._common import add_arch_argument, formatter
 
 
@@ -42,10 +43,12 @@ def register(subparsers) -> None:
     source.add_argument("--deploy", type=Path, help="output folder of 'capillary deploy'")
     parser.add_argument("--frame", type=_frame, default="last",
                         help="recorded frame to rasterise (number or 'last')")
-    parser.add_argument("--cut-y", type=float, default=90.0, help="height of the cut in µm")
-    parser.add_argument("--flux-tol", type=float, default=1e-4,
+    defaults = LeakConfig()
+    parser.add_argument("--cut-y", type=float, default=defaults.cut_y_um,
+                        help="height of the cut in µm")
+    parser.add_argument("--flux-tol", type=float, default=defaults.flux_tolerance,
                         help="relative error allowed on the cut flux of each re-solve")
-    parser.add_argument("--batch", type=int, default=8,
+    parser.add_argument("--batch", type=int, default=defaults.batch_size,
                         help="configurations advanced together in one launch")
     add_arch_argument(parser)
     parser.add_argument("--threads", type=int, default=None, help="CPU threads for Taichi")
@@ -58,7 +61,6 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from taichi_capillary.applications.leak import (
-        LeakConfig,
         LeakSolver,
         configurations_from_deployment,
         configurations_from_trajectory,

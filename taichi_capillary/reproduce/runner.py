@@ -32,6 +32,8 @@ from typing import Any
 from taichi_capillary.config import require
 from taichi_capillary.io import code_version, write_json
 from taichi_capillary.reproduce.report import claims, render_html, render_markdown
+from taichi_capillary.runs import RunFolder
+from taichi_capillary.sweeps.shard import shard_complete
 
 PRESETS = ("tiny", "quick", "paper")
 """Scales of ``capillary reproduce`` (the sweep presets of ``sweeps/plan.py``)."""
@@ -135,8 +137,7 @@ def sweep_complete(folder: Path) -> bool:
     if not (folder / "phase_diagram.h5").exists() or not info.exists():
         return False
     shards = json.loads(info.read_text()).get("shards")
-    done = len(list(folder.glob("shards/shard_*/COMPLETE")))
-    return isinstance(shards, int) and done >= shards
+    return isinstance(shards, int) and all(shard_complete(folder, i) for i in range(shards))
 
 
 def stage_complete(stage: str, folder: Path) -> bool:
@@ -156,10 +157,11 @@ def sweep_members(folder: Path) -> list[dict[str, Any]]:
     members = []
     for result in sorted(folder.glob("shards/shard_*/result.json")):
         records = json.loads(result.read_text())["members"]
-        checkpoints = sorted((result.parent / "train" / "checkpoints").glob("member_*.pt"))
-        for index, record in enumerate(records):
-            if index < len(checkpoints):
-                members.append({**record, "checkpoint": str(checkpoints[index])})
+        train = RunFolder(result.parent).child("train")
+        for index, record in enumerate(records):  # record k is population member k
+            checkpoint = train.member_checkpoint(index)
+            if checkpoint.exists():
+                members.append({**record, "checkpoint": str(checkpoint)})
     return members
 
 
