@@ -20,17 +20,19 @@ from taichi_capillary.envs.chemotaxis import ACTION_NAMES, ChemotaxisConfig, Che
 from taichi_capillary.envs.factory import make_env
 
 
-def _make_core(scene: Any, config: ChemotaxisConfig, device: str) -> tuple[ChemotaxisEnv, float]:
-    """A one-environment core and the largest possible |observation|."""
+def _make_core(scene: Any, config: ChemotaxisConfig, device: str,
+               n_envs: int = 1) -> tuple[ChemotaxisEnv, float]:
+    """A core of ``n_envs`` environments without the task's reset rules (the adapters run
+    single episodes; fresh systems come through reset()) and the largest possible
+    |observation|."""
     if scene is None:
         from taichi_capillary.scene import build_scene
 
         scene = build_scene(progress=False)
-    # The adapters run single episodes; the system resets happen through reset().
     config = config.without_resets()
-    core = make_env(scene, config, 1, device)
-    bound = config.observation_weight * config.concentration_scale * float(
-        np.max(scene.field.concentration))
+    core = make_env(scene, config, n_envs, device)
+    bound = abs(config.observation_weight * config.concentration_scale) * float(
+        np.max(np.abs(scene.field.concentration)))
     return core, bound
 
 

@@ -68,20 +68,18 @@ import numpy as np
 import torch
 
 try:
-    from gymnasium import spaces
     from gymnasium.vector import AutoresetMode, VectorEnv
     from gymnasium.vector.utils import batch_space
 except ImportError as error:  # pragma: no cover - exercised only without gymnasium
     raise ImportError("ChemotaxisVectorEnv needs gymnasium>=1.1 (AutoresetMode): pip install "
                       "'gymnasium>=1.1' (it is in the package's [test] extra)") from error
 
+from taichi_capillary.envs.adapters import _make_core, _spaces
 from taichi_capillary.envs.chemotaxis import (
     ACTION_NAMES,
     ChemotaxisConfig,
-    ChemotaxisEnv,
     env_seeds,
 )
-from taichi_capillary.envs.factory import make_env
 
 ARRAY_TYPES = ("numpy", "torch")
 
@@ -119,13 +117,8 @@ class ChemotaxisVectorEnv(VectorEnv):
         if array_type not in ARRAY_TYPES:
             raise ValueError(f"array_type must be one of {ARRAY_TYPES}, got {array_type!r}")
         mode = _resolve_autoreset_mode(autoreset_mode)
-        if scene is None:
-            from taichi_capillary.scene import build_scene
-
-            scene = build_scene(progress=False)
-        config = (config or ChemotaxisConfig()).without_resets()
-        self.config = config
-        self.core: ChemotaxisEnv = make_env(scene, config, int(n_beds), device)
+        self.core, bound = _make_core(scene, config or ChemotaxisConfig(), device, int(n_beds))
+        self.config = config = self.core.config
         self.n_beds = int(n_beds)
         self.n_robots = config.n_robots
         self.num_envs = self.n_beds * self.n_robots
@@ -134,11 +127,7 @@ class ChemotaxisVectorEnv(VectorEnv):
         self.episode_statistics = bool(episode_statistics)
         self.metadata = {"autoreset_mode": mode, "render_modes": []}
         self.render_mode = None
-        bound = abs(config.observation_weight * config.concentration_scale) * float(
-            np.max(np.abs(scene.field.concentration)))
-        self.single_observation_space = spaces.Box(low=-bound, high=bound, shape=(1,),
-                                                   dtype=np.float32)
-        self.single_action_space = spaces.Discrete(len(ACTION_NAMES))
+        self.single_observation_space, self.single_action_space = _spaces(bound)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.bed_index = np.repeat(np.arange(self.n_beds), self.n_robots)
