@@ -49,6 +49,7 @@ from taichi_capillary.particles.walls import (
     signed_distance_um,
     wall_normal,
 )
+from taichi_capillary.physics import rotational_diffusion_per_s, translational_diffusion_um2_s
 from taichi_capillary.runtime import current_arch, env_loop_spread, init_taichi
 
 ACTION_TRANSLATE = 0
@@ -312,11 +313,9 @@ class ParticleEngine(EngineInputs):
                             dtype=torch.float64)
         radius[:, : self.n_robots] = settings["radius"][:, None]
         radius[:, self.species_slices()["blockage"]] = cfg.blockage_radius_um
-        kt = cfg.kt_j
-        gamma_t = 6 * math.pi * cfg.viscosity_pa_s * radius * 1e-6
-        gamma_r = 8 * math.pi * cfg.viscosity_pa_s * (radius * 1e-6) ** 3
-        diffusion_t = kt / gamma_t * 1e12  # µm^2/s
-        diffusion_r = kt / gamma_r  # 1/s
+        physical = (radius.numpy(), cfg.viscosity_pa_s, cfg.temperature_k)
+        diffusion_t = torch.from_numpy(np.asarray(translational_diffusion_um2_s(*physical)))
+        diffusion_r = torch.from_numpy(np.asarray(rotational_diffusion_per_s(*physical)))
         dt = cfg.dt_s
         params = torch.stack([radius, diffusion_t * dt, torch.sqrt(2 * diffusion_t * dt),
                               torch.sqrt(2 * diffusion_r * dt)], dim=-1)
