@@ -25,19 +25,20 @@ import matplotlib  # noqa: E402
 import numpy as np  # noqa: E402
 import style  # noqa: E402
 from matplotlib import pyplot as plt  # noqa: E402
-from matplotlib.collections import EllipseCollection  # noqa: E402
 from matplotlib.patches import Circle, FancyArrowPatch  # noqa: E402
 
 from taichi_capillary.movie import (  # noqa: E402
     RBC_COLOUR,
     ROBOT_COLOUR,
     SOURCE_COLOUR,
-    SPEED_GREYS,
-    SUCCESS_RADIUS_UM,
     WALL_COLOUR,
     ZOOM_HALF_WIDTH_UM,
     MovieData,
+    draw_sources,
+    draw_speed_map,
     load_movie_data,
+    particle_layer,
+    show_frame,
 )
 
 
@@ -60,15 +61,6 @@ def read_field(deployment: Path, field_path: Path | None, data: MovieData):
     return compute_field(geometry, config)
 
 
-def _sources(ax, data: MovieData, circle: bool = True) -> None:
-    for x, y in data.sources_um:
-        if circle:
-            ax.add_patch(Circle((x, y), SUCCESS_RADIUS_UM, fill=False, color=SOURCE_COLOUR,
-                                linestyle="--", linewidth=1.2))
-        ax.plot(x, y, marker="*", color=SOURCE_COLOUR, markersize=12, markeredgecolor="k",
-                linestyle="none")
-
-
 def _map_axes(ax, data: MovieData, title: str) -> None:
     ax.set_xlim(0, data.width_um)
     ax.set_ylim(0, data.height_um)
@@ -78,14 +70,11 @@ def _map_axes(ax, data: MovieData, title: str) -> None:
 
 
 def flow_panel(fig, ax, data: MovieData) -> None:
-    extent = (0, data.width_um, 0, data.height_um)
-    speed = np.where(data.mask, data.flow_speed, np.nan)
-    image = ax.imshow(speed, origin="lower", extent=extent, cmap=style.SEQUENTIAL,
-                      interpolation="nearest")
-    ax.set_facecolor(WALL_COLOUR)
-    _sources(ax, data, circle=False)
+    image = draw_speed_map(ax, data, cmap=style.SEQUENTIAL)
+    draw_sources(ax, data, circle=False, markersize=12)
     fig.colorbar(image, ax=ax, shrink=0.8, label="flow speed / mean fluid speed")
-    _map_axes(ax, data, f"a) capillary bed and LB flow (peak/mean {np.nanmax(speed):.2f})")
+    peak = float(np.max(data.flow_speed[data.mask]))
+    _map_axes(ax, data, f"a) capillary bed and LB flow (peak/mean {peak:.2f})")
 
 
 def field_panel(fig, ax, field, data: MovieData) -> None:
@@ -94,40 +83,18 @@ def field_panel(fig, ax, field, data: MovieData) -> None:
     image = ax.imshow(shown, origin="lower", extent=extent, cmap=style.FIELD,
                       norm=matplotlib.colors.LogNorm(), interpolation="nearest")
     ax.set_facecolor(WALL_COLOUR)
-    _sources(ax, data)
+    draw_sources(ax, data, markersize=12)
     fig.colorbar(image, ax=ax, shrink=0.8, label="f = 1/d_s (1/µm)")
-    _map_axes(ax, data, "b) chemical field, walls respected (dashed: 20 µm)")
+    _map_axes(ax, data, f"b) chemical field, walls respected (dashed: "
+                        f"{data.success_radius_um:g} µm)")
 
 
 def _particles(ax, data: MovieData, frame: int, shifts: tuple[float, ...] = (0.0,)) -> None:
     """The flow-speed map in grey, the sources, RBCs and robots (with their orientation) of
-    ``frame``, repeated at the periodic y ``shifts``."""
-    speed = np.where(data.mask, data.flow_speed, np.nan)
-    greys = matplotlib.colors.LinearSegmentedColormap.from_list("speed", SPEED_GREYS)
-    for shift in shifts:
-        ax.imshow(speed, origin="lower", extent=(0, data.width_um, shift,
-                                                 data.height_um + shift),
-                  cmap=greys, interpolation="nearest")
-    ax.set_facecolor(WALL_COLOUR)
-    _sources(ax, data)
-    copies = [np.array([0.0, y]) for y in shifts]
-    if data.rbc_position_um is not None:
-        rbc = np.concatenate([data.rbc_position_um[frame] + d for d in copies])
-        size = np.full(len(rbc), 2 * data.rbc_radius_um)
-        ax.add_collection(EllipseCollection(size, size, 0, units="xy", offsets=rbc,
-                                            offset_transform=ax.transData,
-                                            facecolors=RBC_COLOUR, edgecolors="none",
-                                            alpha=0.85, zorder=3))
-    robots = np.concatenate([data.robot_position_um[frame] + d for d in copies])
-    size = np.full(len(robots), 2 * data.robot_radius_um)
-    ax.add_collection(EllipseCollection(size, size, 0, units="xy", offsets=robots,
-                                        offset_transform=ax.transData, facecolors=ROBOT_COLOUR,
-                                        edgecolors="black", linewidths=0.7, zorder=4))
-    if data.robot_orientation_rad is not None:
-        angle = np.tile(data.robot_orientation_rad[frame].astype(float), len(copies))
-        tips = robots + 2 * data.robot_radius_um * np.stack([np.cos(angle), np.sin(angle)], -1)
-        for start, end in zip(robots, tips, strict=True):
-            ax.plot(*np.stack([start, end]).T, color="black", linewidth=0.9, zorder=5)
+    ``frame``, repeated at the periodic y ``shifts`` (the movie's layers)."""
+    draw_speed_map(ax, data, shifts)
+    draw_sources(ax, data, markersize=12)
+    show_frame(particle_layer(ax, data, shifts, robot_edge_width=0.7), data, frame)
 
 
 def snapshot_panel(fig, ax, data: MovieData, frame: int) -> None:

@@ -34,8 +34,6 @@ ROBOT_COLOUR = "#56B4E9"
 """Okabe-Ito sky blue: robots."""
 SOURCE_COLOUR = "#F0E442"
 """Okabe-Ito yellow: chemical sources and the 20 µm circle."""
-SUCCESS_RADIUS_UM = 20.0
-"""Radius of the success circle around each source (SPEC: success within 20 µm)."""
 SPEED_GREYS = ("#ffffff", "#8a8a8a")
 """Flow speed from zero (white) to the peak (mid grey): the coloured particles stand out."""
 WALL_COLOUR = "#1e1e1e"
@@ -102,6 +100,8 @@ class MovieData:
     """Radius of the shown robots."""
     rbc_radius_um: float
     """Effective RBC radius."""
+    success_radius_um: float
+    """Radius of the success circle around each source (the deployment's metrics)."""
     title: str
     """Policy group and environment."""
 
@@ -117,6 +117,8 @@ class MovieData:
 def load_movie_data(folder: str | Path, group: str | None = None,
                     environment: int = 0) -> MovieData:
     """Read ``folder/deploy.h5`` (and ``summary.json`` for the RBC radius)."""
+    from taichi_capillary.deployment.metrics import MetricsConfig
+    from taichi_capillary.particles.config import SystemConfig
     from taichi_capillary.plotting import read_sources_um
 
     folder = Path(folder)
@@ -143,15 +145,16 @@ def load_movie_data(folder: str | Path, group: str | None = None,
         time_s = g["time_s"][...]
         positions = trajectory[:, environment]
         distance = g["distance_um"][:, environment]
+        config = json.loads(handle.attrs["config"]) if "config" in handle.attrs else {}
+        task = config.get("task", {})
         radius = (float(g["radius_um"][min(environment // _repeats(handle),
                                             len(g["radius_um"]) - 1)])
-                  if "radius_um" in g else 1.4)
+                  if "radius_um" in g else _task_radius_um(task))
         recorded = "rbc_position_um" in g
         if recorded:
             frame_time = g["particle_time_s"][...]
             rbc = g["rbc_position_um"][:, environment]
             orientation = g["robot_orientation_rad"][:, environment]
-        config = json.loads(handle.attrs["config"]) if "config" in handle.attrs else {}
     height = mask.shape[0] * dx_um
     if recorded:
         # robots at the recorded distance frame nearest in time to each particle frame (the
@@ -164,15 +167,28 @@ def load_movie_data(folder: str | Path, group: str | None = None,
         frame_time, rbc, orientation, robots = time_s, None, None, positions
     robots = np.array(robots, dtype=np.float64)
     robots[..., 1] = np.mod(robots[..., 1], height)
-    system = config.get("task", {}).get("system", {}) if config else {}
+    system = task.get("system", {})
+    success_radius = config.get("metrics", {}).get("success_radius_um",
+                                                   MetricsConfig.success_radius_um)
     note = "" if recorded else " (RBCs not recorded: deploy with --record-particles-every-s)"
     return MovieData(mask=mask, flow_speed=speed, dx_um=dx_um, sources_um=sources,
                      time_s=np.asarray(frame_time, dtype=float), robot_position_um=robots,
                      robot_orientation_rad=orientation, rbc_position_um=rbc,
                      distance_time_s=time_s, distance_um=np.asarray(distance, dtype=float),
                      robot_radius_um=radius,
-                     rbc_radius_um=float(system.get("rbc_radius_um", 1.5)),
+                     rbc_radius_um=float(system.get("rbc_radius_um",
+                                                    SystemConfig.rbc_radius_um)),
+                     success_radius_um=float(success_radius),
                      title=f"{folder.name}: {group}, environment {environment}{note}")
+
+
+def _task_radius_um(task: dict[str, Any]) -> float:
+    """The robot radius of a deployment's task (its config, else the task's default)."""
+    if "radius_um" in task:
+        return float(task["radius_um"])
+    from taichi_capillary.envs.chemotaxis import ChemotaxisConfig  # torch: only when needed
+
+    return float(ChemotaxisConfig.radius_um)
 
 
 def _repeats(handle: h5py.File) -> int:
@@ -195,6 +211,78 @@ def format_clock(time_s: float) -> str:
     """``t = M:SS.s`` (minutes, seconds)."""
     minutes, seconds = divmod(float(time_s), 60.0)
     return f"t = {int(minutes)}:{seconds:04.1f} min"
+
+
+def draw_speed_map(ax: Any, data: MovieData, shifts: tuple[float, ...] = (0.0,),
+                   cmap: Any = None) -> Any:
+    """The flow speed over the walls, with copies of the domain shifted by ``shifts`` in y
+    (the grey ``SPEED_GREYS`` unless ``cmap``); returns the last image (for a colour bar)."""
+    from matplotlib.colors import LinearSegmentedColormap
+
+    shown = np.where(data.mask, data.flow_speed, np.nan)
+    if cmap is None:
+        cmap = LinearSegmentedColormap.from_list("speed", SPEED_GREYS)
+    image = None
+    for shift in shifts:
+        image = ax.imshow(shown, origin="lower", cmap=cmap, vmin=0.0,
+                          vmax=float(np.nanmax(shown)), interpolation="nearest",
+                          extent=(0, data.width_um, shift, data.height_um + shift))
+    ax.set_facecolor(WALL_COLOUR)
+    return image
+
+
+def draw_sources(ax: Any, data: MovieData, circle: bool = True, markersize: float = 11) -> None:
+    """The sources as stars, with the dashed success circle around each when ``circle``."""
+    from matplotlib.patches import Circle
+
+    for x, y in data.sources_um:
+        if circle:
+            ax.add_patch(Circle((x, y), data.success_radius_um, fill=False,
+                                color=SOURCE_COLOUR, linestyle="--", linewidth=1.2))
+        ax.plot(x, y, marker="*", color=SOURCE_COLOUR, markersize=markersize,
+                markeredgecolor="k", linestyle="none")
+
+
+def particle_layer(ax: Any, data: MovieData, shifts: tuple[float, ...] = (0.0,),
+                   robot_edge_width: float = 0.8) -> dict[str, Any]:
+    """Empty artists for the RBCs, robots and orientation ticks of ``ax`` (true sizes), with
+    copies at the periodic y ``shifts``; fill them with :func:`show_frame`."""
+    from matplotlib.collections import EllipseCollection, LineCollection
+
+    empty = np.zeros((0, 2))
+    layer: dict[str, Any] = {"rbcs": None, "shifts": np.array([[0.0, y] for y in shifts])}
+    copies = len(shifts)
+    if data.rbc_position_um is not None:
+        size = np.full(data.rbc_position_um.shape[1] * copies, 2 * data.rbc_radius_um)
+        layer["rbcs"] = EllipseCollection(size, size, 0, units="xy", offsets=empty,
+                                          offset_transform=ax.transData,
+                                          facecolors=RBC_COLOUR, edgecolors="none",
+                                          alpha=0.85, zorder=3)
+        ax.add_collection(layer["rbcs"])
+    size = np.full(data.robot_position_um.shape[1] * copies, 2 * data.robot_radius_um)
+    layer["robots"] = EllipseCollection(size, size, 0, units="xy", offsets=empty,
+                                        offset_transform=ax.transData,
+                                        facecolors=ROBOT_COLOUR, edgecolors="black",
+                                        linewidths=robot_edge_width, zorder=4)
+    ax.add_collection(layer["robots"])
+    layer["ticks"] = LineCollection([], colors="black", linewidths=1.0, zorder=5)
+    ax.add_collection(layer["ticks"])
+    return layer
+
+
+def show_frame(layer: dict[str, Any], data: MovieData, frame: int) -> None:
+    """Move the artists of a :func:`particle_layer` to the particles of ``frame``."""
+    robots = data.robot_position_um[frame]
+    shifts = layer["shifts"]
+    layer["robots"].set_offsets(np.concatenate([robots + d for d in shifts]))
+    if layer["rbcs"] is not None:
+        rbcs = data.rbc_position_um[frame]
+        layer["rbcs"].set_offsets(np.concatenate([rbcs + d for d in shifts]))
+    if data.robot_orientation_rad is not None:
+        angle = data.robot_orientation_rad[frame].astype(float)
+        tip = robots + 2.0 * data.robot_radius_um * np.stack([np.cos(angle), np.sin(angle)], -1)
+        segments = np.stack([robots, tip], 1)
+        layer["ticks"].set_segments(np.concatenate([segments + d for d in shifts]))
 
 
 class MovieRenderer:
@@ -243,8 +331,8 @@ class MovieRenderer:
                           label="each robot" if robot == 0 else None)
         distance.plot(minutes, data.distance_um.mean(axis=1), color="black", linewidth=1.4,
                       label="mean")
-        distance.axhline(SUCCESS_RADIUS_UM, color="black", linestyle=":", linewidth=1,
-                         label="20 µm")
+        distance.axhline(data.success_radius_um, color="black", linestyle=":", linewidth=1,
+                         label=f"{data.success_radius_um:g} µm")
         self.cursor = distance.axvline(0.0, color=ROBOT_COLOUR, linewidth=1.6)
         distance.set_xlabel("time (min)")
         distance.set_ylabel("distance to source (µm)")
@@ -257,46 +345,13 @@ class MovieRenderer:
     def _map(self, ax: Any, colourbar: bool, shifts: tuple[float, ...]) -> dict[str, Any]:
         """The flow-speed map, sources and (empty) particle artists of one map panel, with
         copies of the domain shifted by ``shifts`` in y."""
-        from matplotlib import pyplot as plt
-        from matplotlib.collections import EllipseCollection, LineCollection
-        from matplotlib.colors import LinearSegmentedColormap
-
-        data = self.data
-        shown = np.where(data.mask, data.flow_speed, np.nan)
-        speed_map = LinearSegmentedColormap.from_list("speed", SPEED_GREYS)
-        for shift in shifts:
-            image = ax.imshow(shown, origin="lower", cmap=speed_map, vmin=0.0,
-                              vmax=float(np.nanmax(shown)), interpolation="nearest",
-                              extent=(0, data.width_um, shift, data.height_um + shift))
-        ax.set_facecolor(WALL_COLOUR)
+        image = draw_speed_map(ax, self.data, shifts)
         if colourbar:
             self.figure.colorbar(image, ax=ax, shrink=0.6, label="flow speed / mean speed")
-        for x, y in data.sources_um:
-            ax.add_patch(plt.Circle((x, y), SUCCESS_RADIUS_UM, fill=False, color=SOURCE_COLOUR,
-                                    linestyle="--", linewidth=1.2))
-            ax.plot(x, y, marker="*", color=SOURCE_COLOUR, markersize=11, markeredgecolor="k",
-                    linestyle="none")
-        empty = np.zeros((0, 2))
-        layer: dict[str, Any] = {"rbcs": None, "shifts": np.array([[0.0, y] for y in shifts])}
-        copies = len(shifts)
-        if data.rbc_position_um is not None:
-            size = np.full(data.rbc_position_um.shape[1] * copies, 2 * data.rbc_radius_um)
-            layer["rbcs"] = EllipseCollection(size, size, 0, units="xy", offsets=empty,
-                                              offset_transform=ax.transData,
-                                              facecolors=RBC_COLOUR, edgecolors="none",
-                                              alpha=0.85, zorder=3)
-            ax.add_collection(layer["rbcs"])
-        size = np.full(data.robot_position_um.shape[1] * copies, 2 * data.robot_radius_um)
-        layer["robots"] = EllipseCollection(size, size, 0, units="xy", offsets=empty,
-                                            offset_transform=ax.transData,
-                                            facecolors=ROBOT_COLOUR, edgecolors="black",
-                                            linewidths=0.8, zorder=4)
-        ax.add_collection(layer["robots"])
-        layer["ticks"] = LineCollection([], colors="black", linewidths=1.0, zorder=5)
-        ax.add_collection(layer["ticks"])
+        draw_sources(ax, self.data)
         ax.set_xlabel("x (µm)")
         ax.set_ylabel("y (µm)")
-        return layer
+        return particle_layer(ax, self.data, shifts)
 
     @property
     def frames(self) -> int:
@@ -306,21 +361,8 @@ class MovieRenderer:
         """Frame ``frame`` of the deployment as RGB [rows, columns, 3] uint8, padded to
         multiples of ``MACRO_BLOCK`` pixels."""
         data = self.data
-        robots = data.robot_position_um[frame]
-        segments = None
-        if data.robot_orientation_rad is not None:
-            angle = data.robot_orientation_rad[frame].astype(float)
-            tip = robots + 2.0 * data.robot_radius_um * np.stack([np.cos(angle),
-                                                                  np.sin(angle)], -1)
-            segments = np.stack([robots, tip], 1)
         for layer in self.layers:
-            shifts = layer["shifts"]
-            layer["robots"].set_offsets(np.concatenate([robots + d for d in shifts]))
-            if layer["rbcs"] is not None:
-                rbcs = data.rbc_position_um[frame]
-                layer["rbcs"].set_offsets(np.concatenate([rbcs + d for d in shifts]))
-            if segments is not None:
-                layer["ticks"].set_segments(np.concatenate([segments + d for d in shifts]))
+            show_frame(layer, data, frame)
         self.clock.set_text(format_clock(data.time_s[frame]))
         self.cursor.set_xdata([data.time_s[frame] / 60.0] * 2)
         self.figure.canvas.draw()
