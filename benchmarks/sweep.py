@@ -112,8 +112,9 @@ def main() -> None:
     for row in (one, many):
         print(f"{row['workers']} worker(s) x {row['threads']} thread(s): "
               f"{row['member_episodes_per_s']:.1f} member-episodes/s = "
-              f"{row['trainings_per_hour']:.1f} paper-length trainings/h; deployment "
-              f"{row['deploy_member_s_per_s']:.0f} simulated member-s per s")
+              f"{row['trainings_per_hour']:.1f} paper-length trainings/h "
+              f"({60 / row['trainings_per_hour']:.2f} min per training, target <= 2); "
+              f"deployment {row['deploy_member_s_per_s']:.0f} simulated member-s per s")
     print(f"scaling 1 -> {args.workers} workers: training "
           f"{many['member_episodes_per_s'] / one['member_episodes_per_s']:.2f}x, deployment "
           f"{many['deploy_member_s_per_s'] / one['deploy_member_s_per_s']:.2f}x")

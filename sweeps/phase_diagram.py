@@ -34,8 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="members trained together in one process")
     parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help="local processes, Ray tasks or a SLURM array (submitit)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="shards at once (local: processes; ray/slurm: 0 = no limit)")
+    parser.add_argument("--workers", type=int,
+                        help="shards at once (local: processes, default one per core with one "
+                             "thread each; ray/slurm: default or 0 = no limit)")
     parser.add_argument("--threads", type=int,
                         help="threads per shard (default: cores / workers locally)")
     parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu")

@@ -76,6 +76,20 @@ def test_bad_sweep_settings_say_what_is_wrong() -> None:
         sweep_config("tiny", {"train": {"ppo": {"epoch": 3}}})
 
 
+def test_local_workers_default_to_one_one_thread_shard_per_core(monkeypatch) -> None:
+    monkeypatch.setattr("os.cpu_count", lambda: 8)
+    automatic = ExecutorConfig()
+    assert automatic.local_workers() == 8 and automatic.shard_threads() == 1
+    # fewer pending shards than cores: one process per shard, the cores split between them
+    assert automatic.local_workers(pending=3) == 3 and automatic.shard_threads(3) == 2
+    assert automatic.local_workers(pending=1) == 1 and automatic.shard_threads(1) == 8
+    fixed = ExecutorConfig(workers=2)
+    assert fixed.local_workers(pending=5) == 2 and fixed.shard_threads(5) == 4
+    assert ExecutorConfig(workers=2, threads=3).shard_threads(5) == 3
+    with pytest.raises(ConfigError, match="workers >= 1"):
+        ExecutorConfig(workers=0)
+
+
 @pytest.mark.parametrize(("successes", "trials", "low", "high"), [
     (0, 10, 0.0, 0.2775), (10, 10, 0.7225, 1.0), (5, 10, 0.2366, 0.7634),
     (3, 30, 0.0346, 0.2562)])
@@ -153,13 +167,13 @@ def test_a_complete_shard_is_skipped_and_a_lost_one_redone(tiny_local, tmp_path)
     before = _member_results(out)
     shutil.rmtree(shard_folder(out, 1))
     # in this process: 2 threads like the session's Taichi (the local sweep ran with 1)
-    ran = run_shards(_tiny(), out, ExecutorConfig(threads=2), progress=False)
+    ran = run_shards(_tiny(), out, ExecutorConfig(workers=1, threads=2), progress=False)
     assert ran == [1]
     assert _member_results(out) == before
-    assert run_shards(_tiny(), out, ExecutorConfig(threads=2), progress=False) == []
+    assert run_shards(_tiny(), out, ExecutorConfig(workers=1, threads=2), progress=False) == []
     collect(out)
     with pytest.raises(ConfigError, match="different sweep"):
-        run_shards(_tiny(seed=3), out, ExecutorConfig(threads=2), progress=False)
+        run_shards(_tiny(seed=3), out, ExecutorConfig(workers=1, threads=2), progress=False)
 
 
 def test_deployment_batches_do_not_change_member_results(taichi_cpu, default_scene,
@@ -168,7 +182,7 @@ def test_deployment_batches_do_not_change_member_results(taichi_cpu, default_sce
 
     sweep = _tiny(members_per_shard=2)
     out = tmp_path / "sweep"
-    run_shards(sweep, out, ExecutorConfig(threads=2), progress=False)
+    run_shards(sweep, out, ExecutorConfig(workers=1, threads=2), progress=False)
     folder = shard_folder(out, 0)
     together = deploy_members(sweep, folder / "train", tmp_path / "together", default_scene,
                               "cpu", batch_members=2)

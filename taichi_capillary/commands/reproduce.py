@@ -30,7 +30,9 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
     parser.add_argument("--executor", choices=["local", "ray", "slurm"], default="local",
                         help="executor of the phase-diagram sweep")
-    parser.add_argument("--workers", type=int, default=1, help="sweep shards at once (local)")
+    parser.add_argument("--workers", type=int,
+                        help="sweep shards at once (local; default one per core, one thread "
+                             "each)")
     parser.add_argument("--threads", type=int, help="CPU threads per process")
     parser.add_argument("--reuse", action="append", default=[], metavar="STAGE=FOLDER",
                         type=stage_folder, help="use an existing complete folder for a stage")

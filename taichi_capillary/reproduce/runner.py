@@ -69,8 +69,9 @@ class ReproduceConfig:
     """Scale: "tiny" (tests, minutes), "quick" (about 1.5 h on 2 cores), "paper"."""
     executor: str = "local"
     """Executor of the phase-diagram sweep: local, ray or slurm."""
-    workers: int = 1
-    """Shards at once (sweep) for the local executor."""
+    workers: int | None = None
+    """Shards at once (sweep) for the local executor; None: the sweep's default (one per
+    core, one thread each)."""
     threads: int | None = None
     """CPU threads per process (None: the commands' defaults)."""
     reuse: Mapping[str, str] = field(default_factory=dict)
@@ -90,7 +91,8 @@ class ReproduceConfig:
         require(not unknown, f"unknown stage(s) {unknown}: the stages are {STAGES}")
         for stage, folder in self.reuse.items():
             require(Path(folder).is_dir(), f"--reuse {stage}={folder}: no such folder")
-        require(self.workers >= 1, "workers must be at least 1")
+        require(self.workers is None or self.workers >= 1,
+                f"workers must be at least 1 (or None: one per core), got {self.workers}")
         require(self.movie_seconds > 0 and self.movie_fps >= 1,
                 "movie_seconds must be positive and movie_fps at least 1")
 
@@ -125,6 +127,10 @@ def _python() -> list[str]:
 
 def _capillary() -> list[str]:
     return [sys.executable, "-m", "taichi_capillary.cli"]
+
+
+def _workers(config: ReproduceConfig) -> list[str]:
+    return [] if config.workers is None else ["--workers", str(config.workers)]
 
 
 def _threads(config: ReproduceConfig) -> list[str]:
@@ -208,7 +214,7 @@ def stage_commands(config: ReproduceConfig, folders: dict[str, Path],
     return {
         "phase_diagram": lambda: [*_python(), str(root / "sweeps" / "phase_diagram.py"),
                                   "--preset", p, *sweep_extra, "--executor", config.executor,
-                                  "--workers", str(config.workers), *_threads(config),
+                                  *_workers(config), *_threads(config),
                                   "--no-progress", "--out", str(folders["phase_diagram"])],
         "transfer": lambda: [*_python(), str(root / "sweeps" / "transfer.py"), "--preset", p,
                              "--checkpoint",

@@ -33,9 +33,12 @@ class ExecutorConfig:
 
     executor: str = "local"
     """"local" (processes on this machine), "ray" (Ray tasks) or "slurm" (submitit array)."""
-    workers: int = 1
-    """Local: shards run at once (processes). Ray and SLURM: at most this many at once
-    (0 = no limit)."""
+    workers: int | None = None
+    """Local: shards run at once (processes); None: one per CPU core (at most one per pending
+    shard), each on one thread: on 2 cores two one-thread shards train 1.7x the member-episodes
+    per second of one two-thread shard (``benchmarks/sweep.py``: a shard's Python, torch and
+    Taichi phases alternate, and one process keeps both cores busy only in the engine). Ray and
+    SLURM: at most this many at once (None or 0 = no limit)."""
     threads: int | None = None
     """CPU threads per shard; None splits this machine's cores between the local workers
     (Ray: 1; SLURM: ``slurm_cpus_per_task``)."""
@@ -56,19 +59,29 @@ class ExecutorConfig:
     def __post_init__(self) -> None:
         require(self.executor in EXECUTORS,
                 f"executor must be one of {EXECUTORS}, not {self.executor!r}")
-        require(self.workers >= 0, "workers must be >= 0")
-        require(self.executor != "local" or self.workers >= 1, "local needs workers >= 1")
+        require(self.workers is None or self.workers >= 0,
+                f"workers must be >= 0 (or None: one per core), got {self.workers}")
+        require(self.executor != "local" or self.workers is None or self.workers >= 1,
+                "the local executor needs workers >= 1 (or None: one per core)")
         require(self.threads is None or self.threads >= 1, "threads must be >= 1")
         require(self.arch in ("cpu", "cuda"), "arch must be cpu or cuda")
 
-    def shard_threads(self) -> int:
+    def shard_threads(self, pending: int | None = None) -> int:
+        """Threads of each shard (``threads``, else the cores split between the workers that
+        ``pending`` shards occupy)."""
         if self.threads is not None:
             return self.threads
         if self.executor == "slurm":
             return self.slurm_cpus_per_task
         if self.executor == "ray":
             return 1
-        return max(1, (os.cpu_count() or 1) // self.workers)
+        return max(1, (os.cpu_count() or 1) // self.local_workers(pending))
+
+    def local_workers(self, pending: int | None = None) -> int:
+        """Processes of the local executor: ``workers``, or one per core when None (at most
+        ``pending`` when given)."""
+        workers = self.workers if self.workers is not None else (os.cpu_count() or 1)
+        return max(1, min(workers, pending) if pending else workers)
 
 
 def prepare_folder(sweep: SweepConfig, out: Path) -> None:
@@ -166,7 +179,7 @@ def run_shards(sweep: SweepConfig, out: str | os.PathLike[str],
     pending = [i for i in indices if not shard_complete(out, i)]
     if not pending:
         return []
-    threads = executor.shard_threads()
+    threads = executor.shard_threads(len(pending))
     if executor.executor == "local":
         solve_flow_once(sweep, executor.arch)
     runner = {"local": _run_local, "ray": _run_ray, "slurm": _run_slurm}[executor.executor]
@@ -194,7 +207,8 @@ def solve_flow_once(sweep: SweepConfig, arch: str) -> None:
 
 def _run_local(sweep: SweepConfig, out: Path, pending: list[int], threads: int,
                executor: ExecutorConfig) -> None:
-    if executor.workers == 1:
+    workers = executor.local_workers(len(pending))
+    if workers == 1:
         for index in pending:
             run_shard(sweep, index, out, threads, executor.arch)
         return
@@ -202,7 +216,7 @@ def _run_local(sweep: SweepConfig, out: Path, pending: list[int], threads: int,
     from concurrent.futures import ProcessPoolExecutor
 
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=executor.workers, mp_context=context) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures = [pool.submit(run_shard, sweep, index, str(out), threads, executor.arch)
                    for index in pending]
         for future in futures:
