@@ -182,3 +182,16 @@ def test_command_line_parses_reuse_and_rejects_malformed_pairs(tmp_path) -> None
                              "--preset", "tiny", "--reuse", "phase_diagram", "--out",
                              str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and "STAGE=FOLDER" in result.stderr
+
+
+def test_the_runner_and_the_report_share_one_figure_to_stage_table(tmp_path) -> None:
+    from taichi_capillary.reproduce.report import FIGURE_STAGES, SECTIONS
+    from taichi_capillary.reproduce.runner import FIGURES, STAGES, figure_commands
+
+    folders = {stage: tmp_path / stage for stage in STAGES}
+    commands = figure_commands(ReproduceConfig(), folders, tmp_path / "figures", set(STAGES))
+    assert [name for name, _, _ in commands] == [section[0] for section in SECTIONS]
+    assert len(commands) == FIGURES == len(FIGURE_STAGES)
+    for name, needs, _ in commands:
+        assert tuple(needs) == FIGURE_STAGES[name]
+        assert set(needs) <= set(STAGES)

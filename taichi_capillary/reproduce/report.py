@@ -4,6 +4,7 @@ HTML twin, written from the same sections)."""
 
 from __future__ import annotations
 
+import functools
 import html
 import json
 from collections.abc import Callable
@@ -39,9 +40,16 @@ def _smallest_row(table: dict[str, np.ndarray]) -> str:
 
 
 def measure_system(folders: dict[str, Path]) -> list[str]:
+    folder = folders["deployment"]
+    return list(_system_lines(folder, (folder / "deploy.h5").stat().st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=4)
+def _system_lines(folder: Path, modified_ns: int) -> tuple[str, ...]:
+    """The deployment's lines (read once for Figure 1 and the movie; keyed on the file's
+    modification time, so a rerun's new deploy.h5 is read again)."""
     import h5py
 
-    folder = folders["deployment"]
     summary = json.loads((folder / "summary.json").read_text())
     with h5py.File(folder / "deploy.h5", "r") as handle:
         mask = handle["mask"][...] > 0
@@ -54,7 +62,7 @@ def measure_system(folders: dict[str, Path]) -> list[str]:
                      f"{entry['robots_within_20um']:g} robots within 20 µm, equilibrium "
                      f"distance {entry['equilibrium_distance_um']:.1f} µm, success "
                      f"{entry['success']}")
-    return lines
+    return tuple(lines)
 
 
 def measure_phase_diagram(folders: dict[str, Path]) -> list[str]:
@@ -137,41 +145,51 @@ def measure_applications(folders: dict[str, Path]) -> list[str]:
     return lines
 
 
-SECTIONS: list[tuple[str, str, str, list[str], Callable[[dict[str, Path]], list[str]]]] = [
+FIGURE_STAGES: dict[str, tuple[str, ...]] = {
+    "fig1_system.png": ("deployment",),
+    "fig2_phase_diagram.png": ("phase_diagram",),
+    "fig2_transfer.png": ("transfer", "phase_diagram"),
+    "fig2_peclet.png": ("phase_diagram",),
+    "fig3_strategies.png": ("strategies",),
+    "fig4_applications.png": ("blocking",),  # and the unblocking panels when it ran
+    "movie.gif": ("deployment",),
+}
+"""Figure or movie -> the stages whose outputs it reads (the runner draws it once they exist;
+the report measures its section from them)."""
+
+SECTIONS: list[tuple[str, str, str, Callable[[dict[str, Path]], list[str]]]] = [
     ("fig1_system.png", "Figure 1: the simulated system",
      "Fig. 1: capillary geometry with its lattice-Boltzmann flow; the static concentration field "
-     "of a source at (119, 175) µm, constrained by the capillary walls.",
-     ["deployment"], measure_system),
+     "of a source at (119, 175) µm, constrained by the capillary walls.", measure_system),
     ("fig2_phase_diagram.png", "Figure 2: phase diagram",
      "A forbidden regime for small, slow colloids; the highest success probability (80 %) at "
      "r = 1.4 µm and 2.5 body lengths/s (success: ≥ 8 of 10 robots within 20 µm in a two-hour "
-     "deployment).", ["phase_diagram"], measure_phase_diagram),
+     "deployment).", measure_phase_diagram),
     ("fig2_transfer.png", "Appendix: model transfer",
      "A single successfully trained policy deployed across the grid keeps the forbidden region: "
-     "a physical boundary, not an algorithmic one.", ["phase_diagram", "transfer"],
-     measure_transfer),
+     "a physical boundary, not an algorithmic one.", measure_transfer),
     ("fig2_peclet.png", "Appendix: Péclet analysis",
      "The translational Péclet boundary does not precisely match the success data: the flow "
-     "prevents a pure diffusion description.", ["phase_diagram"], measure_peclet),
+     "prevents a pure diffusion description.", measure_peclet),
     ("fig3_strategies.png", "Figure 3: strategies",
      "Multiple universal strategy types; the two dominant clusters are Run-and-Rotate "
-     "(clockwise and counter-clockwise), independent of robot size and speed.",
-     ["phase_diagram", "strategies"], measure_strategies),
+     "(clockwise and counter-clockwise), independent of robot size and speed.", measure_strategies),
     ("fig4_applications.png", "Figure 4: blocking and unblocking",
      "Blocking efficiency grows with robot size and number; after unblocking the leak rates "
-     "overlap with the free-flow baseline.", ["blocking"], measure_applications),
+     "overlap with the free-flow baseline.", measure_applications),
     ("movie.gif", "Movie: a deployment",
      "(not in the paper) robots and RBCs of one deployment over the flow-speed map.",
-     ["deployment"], measure_system),
+     measure_system),
 ]
-"""(figure file, title, the paper's claim, stages it reads, measurement)."""
+"""(figure file, title, the paper's claim, measurement); the stages are ``FIGURE_STAGES``."""
 
 
 def claims(record: dict[str, Any], folders: dict[str, Path]) -> list[dict[str, Any]]:
     """The report's sections: figure, claim, measured numbers and the steps behind them."""
     steps = record["steps"]
     sections = []
-    for figure, title, claim, stages, measure in SECTIONS:
+    for figure, title, claim, measure in SECTIONS:
+        stages = FIGURE_STAGES[figure]
         ready = all(steps.get(s, {}).get("status") in ("done", "reused", "complete")
                     for s in stages)
         if ready:

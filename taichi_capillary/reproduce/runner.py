@@ -31,7 +31,12 @@ from typing import Any
 
 from taichi_capillary.config import require
 from taichi_capillary.io import code_version, write_json
-from taichi_capillary.reproduce.report import claims, render_html, render_markdown
+from taichi_capillary.reproduce.report import (
+    FIGURE_STAGES,
+    claims,
+    render_html,
+    render_markdown,
+)
 from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.shard import shard_complete
 
@@ -243,26 +248,26 @@ def figure_commands(config: ReproduceConfig, folders: dict[str, Path], figures: 
     script = repository_root() / "figures"
     f = {k: str(v) for k, v in folders.items()}
     return [
-        ("fig1_system.png", ["deployment"],
+        ("fig1_system.png", list(FIGURE_STAGES["fig1_system.png"]),
          [*_python(), str(script / "fig1_system.py"), f["deployment"], "--out",
           str(figures / "fig1_system.png")]),
-        ("fig2_phase_diagram.png", ["phase_diagram"],
+        ("fig2_phase_diagram.png", list(FIGURE_STAGES["fig2_phase_diagram.png"]),
          [*_python(), str(script / "fig2_phase_diagram.py"), f["phase_diagram"], "--out",
           str(figures / "fig2_phase_diagram.png")]),
-        ("fig2_transfer.png", ["transfer", "phase_diagram"],
+        ("fig2_transfer.png", list(FIGURE_STAGES["fig2_transfer.png"]),
          [*_python(), str(script / "fig2_transfer.py"), f["transfer"], "--trained",
           f["phase_diagram"], "--out", str(figures / "fig2_transfer.png")]),
-        ("fig2_peclet.png", ["phase_diagram"],
+        ("fig2_peclet.png", list(FIGURE_STAGES["fig2_peclet.png"]),
          [*_python(), str(script / "fig2_peclet.py"), f["phase_diagram"], "--out",
           str(figures / "fig2_peclet.png")]),
-        ("fig3_strategies.png", ["strategies"],
+        ("fig3_strategies.png", list(FIGURE_STAGES["fig3_strategies.png"]),
          [*_python(), str(script / "fig3_strategies.py"), f["strategies"], "--out",
           str(figures / "fig3_strategies.png")]),
-        ("fig4_applications.png", ["blocking"],  # the unblocking panels when it ran
+        ("fig4_applications.png", list(FIGURE_STAGES["fig4_applications.png"]),
          [*_python(), str(script / "fig4_applications.py"), f["blocking"],
           *([f["unblocking"]] if "unblocking" in usable else []),
           "--out", str(figures / "fig4_applications.png")]),
-        ("movie.gif", ["deployment"],
+        ("movie.gif", list(FIGURE_STAGES["movie.gif"]),
          [*_capillary(), "movie", f["deployment"], "--out", str(figures / "movie.gif"),
           "--fps", str(config.movie_fps), "--seconds", f"{config.movie_seconds:g}",
           "--no-progress"]),
