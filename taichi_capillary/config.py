@@ -95,3 +95,17 @@ def require(condition: bool, message: str) -> None:
     """Raise ``ConfigError(message)`` unless ``condition`` holds (for ``__post_init__`` checks)."""
     if not condition:
         raise ConfigError(message)
+
+
+def require_whole_multiple(name: str, value: float, unit_name: str, unit: float,
+                           at_least: int = 1, hint: str = "") -> int:
+    """Check that ``value`` is a whole multiple (at least ``at_least``) of ``unit`` (to 1e-6
+    relative) and return the multiple; the error names both (``name`` = ``value``, ``unit_name``
+    = ``unit``) and ends with ``hint``."""
+    ratio = value / unit
+    multiple = round(ratio)
+    require(abs(ratio - multiple) < 1e-6 and multiple >= at_least,
+            f"{name} ({value}) must be a whole multiple of the {unit_name} ({unit} s)"
+            + (f", at least {at_least} of them" if at_least > 1 else "")
+            + (f"{hint}" if hint else ""))
+    return int(multiple)

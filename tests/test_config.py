@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from taichi_capillary.config import ConfigError, from_mapping, to_dict
+from taichi_capillary.config import ConfigError, from_mapping, require_whole_multiple, to_dict
 
 
 @dataclass(frozen=True)
@@ -53,3 +53,15 @@ def test_nested_mapping_merges_into_the_field_default() -> None:
 def test_none_override_keeps_file_value() -> None:
     config = from_mapping(_Outer, {"count": 7}, count=None, radius_um=4.0)
     assert config.count == 7 and config.radius_um == 4.0
+
+
+def test_whole_multiples_of_an_interval_are_counted_and_others_named() -> None:
+    assert require_whole_multiple("duration_s", 0.3, "decision interval", 0.1) == 3
+    assert require_whole_multiple("duration_s", 600.0, "decision interval", 0.1) == 6000
+    with pytest.raises(ConfigError, match=r"duration_s \(0.25\) must be a whole multiple of "
+                                          r"the decision interval \(0.1 s\)"):
+        require_whole_multiple("duration_s", 0.25, "decision interval", 0.1)
+    with pytest.raises(ConfigError, match="at least 2 of them"):
+        require_whole_multiple("duration_s", 0.1, "decision interval", 0.1, at_least=2)
+    with pytest.raises(ConfigError, match="whole multiple"):
+        require_whole_multiple("duration_s", 0.0, "decision interval", 0.1)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from taichi_capillary.config import ConfigError, require, to_dict
+from taichi_capillary.config import ConfigError, require, require_whole_multiple, to_dict
 from taichi_capillary.deployment.metrics import (
     MetricsConfig,
     combine_repeats,
@@ -52,21 +52,16 @@ class DeployConfig:
         require(self.duration_s > 0, "duration_s must be positive")
         require(self.repeats >= 1, "repeats must be at least 1")
         require(self.record_every_s > 0, "record_every_s must be positive")
-        ratio = self.record_every_s / self.task.decision_interval_s
-        require(abs(ratio - round(ratio)) < 1e-6 and round(ratio) >= 1,
-                f"record_every_s ({self.record_every_s}) must be a whole multiple of the decision "
-                f"interval ({self.task.decision_interval_s} s)")
+        interval = self.task.decision_interval_s
+        require_whole_multiple("record_every_s", self.record_every_s, "decision interval",
+                               interval)
         if self.record_particles_every_s is not None:
-            particles = self.record_particles_every_s / self.task.decision_interval_s
-            require(self.record_particles_every_s > 0
-                    and abs(particles - round(particles)) < 1e-6 and round(particles) >= 1,
-                    f"record_particles_every_s ({self.record_particles_every_s}) must be a "
-                    f"positive whole multiple of the decision interval "
-                    f"({self.task.decision_interval_s} s), or None to record no particles")
-        decisions = self.duration_s / self.task.decision_interval_s
-        require(abs(decisions - round(decisions)) < 1e-6,
-                f"duration_s ({self.duration_s}) must be a whole multiple of the decision "
-                f"interval ({self.task.decision_interval_s} s)")
+            require(self.record_particles_every_s > 0,
+                    "record_particles_every_s must be positive, or None to record no particles")
+            require_whole_multiple("record_particles_every_s", self.record_particles_every_s,
+                                   "decision interval", interval,
+                                   hint=", or None to record no particles")
+        require_whole_multiple("duration_s", self.duration_s, "decision interval", interval)
         require(self.duration_s >= 2 * self.record_every_s,
                 f"duration_s ({self.duration_s}) must cover at least two recording intervals "
                 f"(record_every_s = {self.record_every_s})")
