@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from taichi_capillary.config import require, to_dict
+from taichi_capillary.geometry.measurements import fluid_runs
+from taichi_capillary.grid import Grid
 
 RASTER_RULE = ("solid disc per particle: a cell is solid when its centre lies within the "
                "particle radius of the particle centre (minimum image in y), and the cell "
@@ -102,8 +104,8 @@ class LeakSolver:
         require(self.mask.ndim == 2, f"mask must be [ny, nx], got shape {self.mask.shape}")
         self.dx_um = float(dx_um)
         ny, nx = self.mask.shape
-        self.cut_row = int(np.floor((self.config.cut_y_um % (ny * self.dx_um)) / self.dx_um)) % ny
-        self.branch_columns = _runs(self.mask[self.cut_row])
+        self.cut_row = int(Grid(nx, ny, self.dx_um).cell_of_um(0.0, self.config.cut_y_um)[1])
+        self.branch_columns = fluid_runs(self.mask[self.cut_row])
         require(len(self.branch_columns) > 0,
                 f"no vessel crosses the cut at y = {self.config.cut_y_um} um (row {self.cut_row});"
                 " choose another --cut-y")
@@ -202,14 +204,6 @@ class LeakSolver:
                 "branch_x_ranges_um": [list(r) for r in self.branch_ranges_um],
                 "normalisation": "flux with particles / free flux at the same body force, "
                                  "both solved here with the same lattice settings"}
-
-
-def _runs(row: np.ndarray) -> list[tuple[int, int]]:
-    """[(i_start, i_end)) column ranges of the fluid runs of one mask row."""
-    padded = np.concatenate([[0], (np.asarray(row) != 0).astype(np.int8), [0]])
-    edges = np.diff(padded)
-    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
 
 
 def summarise(results: Sequence[LeakResult]) -> dict[str, Any]:

@@ -60,17 +60,22 @@ def vessel_width_percentiles(geometry: Geometry,
     return np.percentile(samples, q) * geometry.dx_um
 
 
+def fluid_runs(row: np.ndarray) -> list[tuple[int, int]]:
+    """Column ranges [(i_start, i_end)) of the fluid runs (non-zero cells) of one mask row."""
+    padded = np.concatenate([[0], (np.asarray(row) != 0).astype(np.int8), [0]])
+    edges = np.diff(padded)
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    return [(int(s), int(e)) for s, e in zip(starts, ends, strict=True)]
+
+
 def vessel_runs(geometry: Geometry, y_um: float) -> list[tuple[float, float]]:
     """The fluid runs (x_left_um, x_right_um) on the row of cells that contains height ``y_um``.
 
     ``y_um`` is taken modulo the domain height (periodic in y).
     """
-    j = int(np.floor((y_um % geometry.height_um) / geometry.dx_um)) % geometry.ny
-    row = np.concatenate([[False], as_fluid(geometry)[j], [False]]).astype(np.int8)
-    edges = np.diff(row)
-    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
-    return [(float(s * geometry.dx_um), float(e * geometry.dx_um))
-            for s, e in zip(starts, ends, strict=True)]
+    j = int(geometry.grid.cell_of_um(0.0, y_um)[1])
+    return [(start * geometry.dx_um, end * geometry.dx_um)
+            for start, end in fluid_runs(as_fluid(geometry)[j])]
 
 
 def vessels_crossing(geometry: Geometry, y_um: float) -> int:
