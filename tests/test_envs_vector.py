@@ -354,3 +354,24 @@ def test_example_trains_a_policy_on_the_vector_env(default_scene, taichi_cpu) ->
     changed = [not torch.equal(a, b) for a, b in zip(result["policy"].parameters(),
                                                      initial.parameters(), strict=True)]
     assert any(changed), "two policy-gradient steps must change the policy"
+
+
+def test_core_reset_with_one_seed_per_environment_runs_each_as_alone(default_scene,
+                                                                     taichi_cpu) -> None:
+    task = _task(n_robots=2, decisions=50).without_resets()
+    pair = make_env(default_scene, task, 2, "cpu")
+    alone = [make_env(default_scene, task, 1, "cpu") for _ in range(2)]
+    pair.reset(seed=[11, 4])
+    for env, seed in zip(alone, (11, 4), strict=True):
+        env.reset(seed=[seed])
+    actions = torch.as_tensor(_action_rows(6, 5, 4)).reshape(5, 2, 2)
+    for row in actions:
+        pair.step(row)
+        for k, env in enumerate(alone):
+            env.step(row[k:k + 1])
+    for k, env in enumerate(alone):
+        torch.testing.assert_close(pair.engine.position_um[k], env.engine.position_um[0],
+                                   rtol=0, atol=0)
+    assert not torch.equal(pair.engine.position_um[0], pair.engine.position_um[1])
+    with pytest.raises(ValueError, match="one seed per environment"):
+        pair.reset(seed=[1, 2, 3])

@@ -21,6 +21,7 @@ API with the environment handling its own resets (``metadata["autoreset_mode"] =
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -196,14 +197,24 @@ class ChemotaxisEnv:
         )
 
     # -- Gymnasium-style API ----------------------------------------------------------------
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        """Reset every environment; ``seed`` derives per-environment seeds (see ``env_seeds``).
+    def reset(self, seed: int | Sequence[int] | None = None, options: dict | None = None):
+        """Reset every environment; an int ``seed`` derives per-environment seeds (see
+        ``env_seeds``), a sequence gives one seed per environment (environment k then runs as
+        the single environment of ``reset(seed=seed[k])``).
 
         With a seed the engine's step and reset counters restart too, so that ``reset(seed=s)``
         followed by the same actions reproduces the same trajectory bit for bit.
         """
         if seed is not None:
-            self.set_parameters(seeds=env_seeds(seed, self.n_envs))
+            if isinstance(seed, (int, np.integer)):
+                seeds = env_seeds(int(seed), self.n_envs)
+            else:
+                seeds = [int(s) for s in seed]
+                if len(seeds) != self.n_envs:
+                    raise ValueError(f"reset(seed=...) takes one int or one seed per "
+                                     f"environment ({self.n_envs}), got {len(seeds)} seeds")
+                seeds = torch.cat([env_seeds(s, 1) for s in seeds])
+            self.set_parameters(seeds=seeds)
             self.engine.step.zero_()
             self.engine.reset_count.zero_()
         self.engine.reset(None)

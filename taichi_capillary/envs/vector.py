@@ -78,7 +78,6 @@ from taichi_capillary.envs.adapters import _make_core, _spaces
 from taichi_capillary.envs.chemotaxis import (
     ACTION_NAMES,
     ChemotaxisConfig,
-    env_seeds,
 )
 
 ARRAY_TYPES = ("numpy", "torch")
@@ -245,10 +244,7 @@ class ChemotaxisVectorEnv(VectorEnv):
                              f" got {len(seeds)} seeds; the robots of a bed share its seed")
         super().reset(seed=seeds[0])
         self.action_space.seed(seeds[0])
-        self.core.set_parameters(seeds=torch.cat([env_seeds(s, 1) for s in seeds]))
-        self.core.engine.step.zero_()
-        self.core.engine.reset_count.zero_()
-        self.core.reset()
+        self.core.reset(seed=seeds)
 
     def _check_options(self, options: Mapping[str, Any] | None) -> None:
         if not options:
