@@ -21,7 +21,7 @@ from typing import Any
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.io import code_version, write_json
 from taichi_capillary.sweeps.plan import SweepConfig
-from taichi_capillary.sweeps.shard import run_shard, shard_complete, shard_folder
+from taichi_capillary.sweeps.shard import run_shard, shard_complete, shard_run
 
 EXECUTORS = ("local", "ray", "slurm")
 """Names of the executors."""
@@ -116,7 +116,7 @@ class ProgressMonitor:
             if shard_complete(self.out, index):
                 done += len(shard) * self.sweep.episodes
                 continue
-            path = shard_folder(self.out, index) / "progress.json"
+            path = shard_run(self.out, index).progress_path
             try:
                 progress = json.loads(path.read_text())
                 done += int(progress["episodes"]) * len(shard)
