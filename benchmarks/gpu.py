@@ -8,10 +8,16 @@ ratios. Without CUDA it runs the CPU parts (so the script itself stays exercised
 GPU parts were skipped and exits with status 0. Nothing here is a test.
 
 * engine: the training configuration (default bed, 10 robots + RBCs, walls, flow) for ``--envs``
-  environments: the same seeds give the same start, then ``--check-steps`` steps with fixed
-  actions; the CUDA positions must agree with the CPU ones to ``--engine-atol`` µm (float32
-  forces and grids, contracted differently by the two compilers: trajectories drift apart
-  slowly, so the check is short). Timed: particle-steps per second over ``advance(50)`` calls.
+  environments in the environment layout (one thread per env) on both archs: the same seeds
+  give the same start, then ``--check-steps`` steps with fixed actions; the CUDA positions must
+  agree with the CPU ones to ``--engine-atol`` µm (float32 forces and grids, contracted
+  differently by the two compilers: trajectories drift apart slowly, so the check is short).
+  Timed: particle-steps per second over ``advance(50)`` calls.
+* particle: the same run in the particle-parallel layout (one thread per particle,
+  ``particles/parallel.py``, what ``layout="auto"`` picks on CUDA) on CUDA, against the CPU
+  environment layout (same check and bound); without CUDA the particle layout runs on the CPU
+  instead (agreement and its speed against the environment layout there). ``--steps-per-launch``
+  sets the steps unrolled per launch on CUDA.
 * lbm: a straight channel solved on both archs (float64): the velocity fields must agree to
   1e-9 relative. Timed: the solve.
 * ppo: one population PPO update (P = ``--population``, T = 40, B = 10) of identically seeded
@@ -20,7 +26,8 @@ GPU parts were skipped and exits with status 0. Nothing here is a test.
 * training: a two-episode training shard of ``--population`` members (3 robots, few RBCs, 8
   decisions per episode); checks finite losses and the completion marker. Timed: per episode.
 
-Usage: ``python benchmarks/gpu.py [--envs 64] [--population 30] [--threads 2]``.
+Usage: ``python benchmarks/gpu.py [--envs 64] [--population 30] [--threads 2]
+[--steps-per-launch 8] [--parts engine,particle]``.
 """
 
 from __future__ import annotations
@@ -38,7 +45,7 @@ import numpy as np
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the capillary command does (cli.py)
 
-PARTS = ("engine", "lbm", "ppo", "training")
+PARTS = ("engine", "particle", "lbm", "ppo", "training")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -59,20 +66,26 @@ def engine_worker(arch: str, args: argparse.Namespace, out: Path) -> dict:
     import torch
 
     from taichi_capillary.geometry import resolve_geometry
-    from taichi_capillary.particles import ParticleEngine, SystemConfig
+    from taichi_capillary.particles import ParticleEngine, SystemConfig, parallel
     from taichi_capillary.scene import cached_flow
 
     geometry = resolve_geometry(None)
     flow = cached_flow(geometry, depth_um=7.94, arch="cpu")
-    engine = ParticleEngine(SystemConfig(), geometry, flow, None, args.envs, device=arch)
+    if args.steps_per_launch:
+        parallel.STEPS_PER_LAUNCH_CUDA = args.steps_per_launch
+    layout = "particle" if args.worker == "particle" else "environment"
+    tic = time.perf_counter()
+    engine = ParticleEngine(SystemConfig(), geometry, flow, None, args.envs, device=arch,
+                            layout=layout)
     engine.set_env_parameters(seed=torch.arange(args.envs) * 7919 + 3)
     engine.reset()
-    start = engine.position_um.cpu().numpy()
+    start = engine.position_um.cpu().numpy().copy()  # on the CPU .cpu() is the live tensor
     generator = torch.Generator().manual_seed(0)
     fixed = torch.randint(0, 4, (args.envs, engine.n_robots), generator=generator,
                           dtype=torch.int32).to(arch)
     engine.advance(fixed, args.check_steps)
     np.savez(out, start=start, position=engine.position_um.cpu().numpy())
+    first_call = time.perf_counter() - tic  # set-up, placement, compile, the check steps
 
     def call() -> None:
         actions = torch.randint(0, 4, (args.envs, engine.n_robots), generator=generator,
@@ -89,7 +102,8 @@ def engine_worker(arch: str, args: argparse.Namespace, out: Path) -> dict:
         _synchronise(arch)
         rates.append(args.envs * engine.n_particles * 50 * args.calls
                      / (time.perf_counter() - tic))
-    return {"rate": float(np.median(rates)), "n_particles": engine.n_particles}
+    return {"rate": float(np.median(rates)), "n_particles": engine.n_particles,
+            "layout": engine.layout, "first_call_s": first_call}
 
 
 def lbm_worker(arch: str, args: argparse.Namespace, out: Path) -> dict:
@@ -173,7 +187,7 @@ def training_worker(arch: str, args: argparse.Namespace, out: Path) -> dict:
             "finite": bool(np.isfinite(losses).all())}
 
 
-WORKERS = {"engine": engine_worker, "lbm": lbm_worker, "ppo": ppo_worker,
+WORKERS = {"engine": engine_worker, "particle": engine_worker, "lbm": lbm_worker, "ppo": ppo_worker,
            "training": training_worker}
 
 
@@ -193,16 +207,22 @@ def worker_main(args: argparse.Namespace) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def run_part(part: str, arch: str, args: argparse.Namespace, folder: Path) -> dict | None:
-    out = folder / f"{part}_{arch}.npz"
-    command = [sys.executable, __file__, "--worker", part, "--arch", arch, "--out", str(out),
+def run_part(part: str, arch: str, args: argparse.Namespace, folder: Path,
+             worker: str | None = None) -> dict | None:
+    """Run ``worker`` (default: the part's own; for the particle part on the CPU the
+    environment layout, its reference) on ``arch`` in a subprocess."""
+    if worker is None:
+        worker = "engine" if (part, arch) == ("particle", "cpu") else part
+    out = folder / f"{part}_{arch}_{worker}.npz"
+    command = [sys.executable, __file__, "--worker", worker, "--arch", arch, "--out", str(out),
                "--envs", str(args.envs), "--population", str(args.population), "--threads",
                str(args.threads), "--calls", str(args.calls), "--repeats", str(args.repeats),
-               "--check-steps", str(args.check_steps)]
+               "--check-steps", str(args.check_steps), "--steps-per-launch",
+               str(args.steps_per_launch)]
     done = subprocess.run(command, capture_output=True, text=True, timeout=args.timeout)
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     if done.returncode != 0 or not lines:
-        print(f"  {part} on {arch} FAILED (exit {done.returncode}):\n"
+        print(f"  {part} on {arch} ({worker}) FAILED (exit {done.returncode}):\n"
               + (done.stdout[-1500:] + done.stderr[-3000:]).rstrip())
         return None
     result = json.loads(lines[-1][len("RESULT "):])
@@ -213,7 +233,7 @@ def run_part(part: str, arch: str, args: argparse.Namespace, folder: Path) -> di
 def compare(part: str, cpu: dict, cuda: dict, args: argparse.Namespace) -> tuple[str, bool]:
     """(a line saying how far the CUDA result is from the CPU one, whether it is close)."""
     a, b = cpu["arrays"], cuda["arrays"]
-    if part == "engine":
+    if part in ("engine", "particle"):
         start = float(np.abs(a["start"] - b["start"]).max())
         after = float(np.abs(a["position"] - b["position"]).max())
         ok = start == 0.0 and after <= args.engine_atol
@@ -232,8 +252,9 @@ def compare(part: str, cpu: dict, cuda: dict, args: argparse.Namespace) -> tuple
 
 
 def timing_line(part: str, result: dict) -> str:
-    if part == "engine":
-        return f"{result['rate']:.3g} particle-steps/s (N = {result['n_particles']})"
+    if part in ("engine", "particle"):
+        return (f"{result['rate']:.3g} particle-steps/s (N = {result['n_particles']}, "
+                f"{result['layout']} layout; first call {result['first_call_s']:.1f} s)")
     if part == "training":
         return f"{result['seconds_per_episode']:.3f} s per episode"
     return f"{result['seconds']:.3f} s"
@@ -248,6 +269,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--check-steps", type=int, default=20)
     parser.add_argument("--engine-atol", type=float, default=1e-4)
+    parser.add_argument("--steps-per-launch", type=int, default=0,
+                        help="particle layout on CUDA: steps per launch (0: the default)")
     parser.add_argument("--timeout", type=int, default=1800, help="seconds per part and arch")
     parser.add_argument("--parts", default=",".join(PARTS))
     parser.add_argument("--worker", choices=PARTS, help=argparse.SUPPRESS)
@@ -265,9 +288,13 @@ def main() -> None:
         print("CUDA is not available here (torch.cuda.is_available() is False): running the "
               "CPU parts only; the CUDA checks and ratios are skipped.")
     failures = 0
+    cuda_rates: dict[str, float | None] = {}
     with tempfile.TemporaryDirectory() as folder:
         for part in args.parts.split(","):
             print(f"[{part}]")
+            if part == "particle" and len(archs) == 1:
+                failures += particle_layout_on_cpu(args, Path(folder))
+                continue
             results = {arch: run_part(part, arch, args, Path(folder)) for arch in archs}
             for arch, result in results.items():
                 if result is None:
@@ -280,13 +307,33 @@ def main() -> None:
                 ratio = _ratio(part, results["cpu"], results["cuda"])
                 print(f"  cuda vs cpu: {line} -> {'OK' if ok else 'MISMATCH'}; "
                       f"cuda / cpu speed {ratio:.1f}x")
+            cuda_rates[part] = (results.get("cuda") or {}).get("rate")
+            if part == "particle" and cuda_rates.get("engine") and cuda_rates["particle"]:
+                print("  cuda particle layout / cuda environment layout speed "
+                      f"{cuda_rates['particle'] / cuda_rates['engine']:.1f}x")
     print("all parts ran" + (" and agree" if len(archs) == 2 else "")
           if failures == 0 else f"{failures} problem(s), see above")
     sys.exit(1 if failures else 0)
 
 
+def particle_layout_on_cpu(args: argparse.Namespace, folder: Path) -> int:
+    """Without CUDA: the particle layout on the CPU against the environment layout there
+    (agreement and the speed ratio); returns the number of problems (0 or 1)."""
+    reference = run_part("particle", "cpu", args, folder)
+    particle = run_part("particle", "cpu", args, folder, worker="particle")
+    if reference is None or particle is None:
+        return 1
+    for label, result in (("cpu environment", reference), ("cpu particle", particle)):
+        print(f"  {label:>16}: {timing_line('particle', result)}")
+    line, ok = compare("particle", reference, particle, args)
+    print(f"  cpu particle vs cpu environment: {line} -> {'OK' if ok else 'MISMATCH'}; "
+          f"particle / environment speed {particle['rate'] / reference['rate']:.2f}x (the "
+          "particle layout is meant for GPUs)")
+    return 0 if ok else 1
+
+
 def _ratio(part: str, cpu: dict, cuda: dict) -> float:
-    if part == "engine":
+    if part in ("engine", "particle"):
         return cuda["rate"] / cpu["rate"]
     key = "seconds_per_episode" if part == "training" else "seconds"
     return cpu[key] / cuda[key]

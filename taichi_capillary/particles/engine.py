@@ -44,6 +44,11 @@ from taichi_capillary.particles import kernels
 from taichi_capillary.particles.config import SystemConfig
 from taichi_capillary.particles.forces import fraction_for_force_numpy, held_force_numpy
 from taichi_capillary.particles.inputs import EngineInputs
+from taichi_capillary.particles.parallel import (
+    ParticleParallel,
+    default_steps_per_launch,
+    resolve_layout,
+)
 from taichi_capillary.particles.walls import (
     packed_grids,
     signed_distance_um,
@@ -85,10 +90,16 @@ class ParticleEngine(EngineInputs):
         n_envs: number of environments E.
         device: torch device of the state; must match Taichi's arch ("cpu" or "cuda"). When
             Taichi is not initialised yet, the engine initialises it on this device's arch.
+        layout: how :meth:`advance` spreads the work over threads: "environment" (one thread
+            per environment, ``kernels.advance_kernel``), "particle" (one thread per particle,
+            ``parallel``, for GPUs) or "auto" (particle on CUDA, environment on the CPU). Both
+            give the same trajectories for a seed (bit for bit without fast math; with it the
+            compilers round the interpolated flow differently in the last float32 bit).
     """
 
     def __init__(self, config: SystemConfig, geometry: Any | None, flow: Any | None,
-                 concentration: Any | None, n_envs: int, device: str = "cpu") -> None:
+                 concentration: Any | None, n_envs: int, device: str = "cpu",
+                 layout: str = "auto") -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         arch = current_arch()
@@ -107,6 +118,8 @@ class ParticleEngine(EngineInputs):
             raise ValueError(f"device {device!r} does not match Taichi's arch {arch!r}; the state "
                              f"is shared zero-copy, so create the engine with device={arch!r}")
         self.config = config
+        self.layout = resolve_layout(layout, arch)
+        """The layout in use: "environment" or "particle" (``layout`` resolved on the arch)."""
         self._block = 1 if arch == "cpu" else 32  # envs per thread block (see advance_kernel)
         self._spread = env_loop_spread(arch)  # loop iterations per env (see advance_kernel)
         self.n_envs = int(n_envs)
@@ -122,6 +135,8 @@ class ParticleEngine(EngineInputs):
         self._blockage_start: torch.Tensor | None = None
         self._setup_concentration(concentration)
         self._allocate()
+        self._parallel = (ParticleParallel(self, default_steps_per_launch(arch))
+                          if self.layout == "particle" else None)
         robot = config.robot
         self._set_parameters(
             stacklevel=4,  # the warning of _check_contact_forces points at the caller
@@ -446,7 +461,8 @@ class ParticleEngine(EngineInputs):
         return tensor.contiguous()
 
     def advance(self, actions: Any | None, n_steps: int) -> None:
-        """Integrate ``n_steps`` steps with the robots' actions held fixed (one kernel launch).
+        """Integrate ``n_steps`` steps with the robots' actions held fixed (one kernel launch in
+        the environment layout; a few per call in the particle layout, see ``parallel``).
 
         Args:
             actions: int [E, n_robots]: 0 translate, 1 rotate CCW, 2 rotate CW, 3 idle
@@ -456,6 +472,10 @@ class ParticleEngine(EngineInputs):
         if n_steps < 0:
             raise ValueError(f"n_steps must be >= 0, got {n_steps}")
         if n_steps == 0:
+            return
+        if self._parallel is not None:
+            self._parallel.advance(self._actions(actions), int(n_steps))
+            self._sensed_valid = self._sense
             return
         cfg = self.config
         epsilon = cfg.wca_epsilon_kt

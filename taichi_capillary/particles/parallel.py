@@ -1,0 +1,463 @@
+"""Particle-parallel layout of the particle engine (issue 16, the GPU path).
+
+The environment layout (``kernels.advance_kernel``) gives each environment one thread that
+integrates all of its particles for all steps: right for a CPU with few cores, wrong for a GPU,
+which needs ~1e5 threads (64 training envs are 64 threads). Here the parallel loops run over
+(environment, particle) pairs, E x N threads, one top-level loop per step (Taichi runs the
+top-level loops of a kernel one after the other, each a full barrier). Per step, thread (e, i):
+
+1. when its env's rebuild flag is up (raised by the previous step, or by the check at the start
+   of the call), rebuilds its own Verlet list (all j != i in ascending order, each pair tested by
+   the expression of ``kernels.build_neighbour_list``, which tests the pair (min, max) once, so
+   the list is the environment layout's) and its reference position;
+2. gathers its pair forces (the body of ``kernels.accumulate_pair_forces`` for one particle);
+3. the Euler-Maruyama update with its Philox noise (``kernels.particle_noise``), the periodic
+   wrap, the grid lookups at the new position (``sample_packed``, ``wall_and_flow_at`` near
+   walls, the push-back fallback) cached in ``lookup [E, N, 4]``, and its displacement since the
+   last build: past skin / 2 it raises the env's flag for the next step (4 max_i d_i^2 > skin^2
+   exactly when some 4 d_i^2 > skin^2, so the lists are rebuilt at the same steps as in the
+   environment layout).
+
+Positions are double-buffered: even steps read ``position_um`` and write a scratch copy, odd
+steps the reverse, so a thread never reads a position that another thread of the same loop
+writes; everything else a thread writes is its own particle's. Counters are integer atomic adds
+and the flags same-value stores, so the result does not depend on the thread count or the
+scheduling. The flags ``[E, 3]`` rotate: step s reads ``flags[e, (s - 1) % 3]``, raises
+``flags[e, s % 3]`` and clears ``flags[e, (s + 1) % 3]``.
+
+The physics are the same @ti.funcs in the same order, so the trajectories are those of the
+environment layout for a seed, and the state after a call (lists, references, counters, cached
+lookups, ``cache_valid``) is the same, so a state saved under one layout continues under the
+other. Bit for bit with ``ti.init(fast_math=False)``. With Taichi's default fast math the
+compiler lowers the same expressions differently in the two kernels: the optimised LLVM IR of
+the bilinear sums has the same operations in the same order in both, but the environment
+layout's short sampling loop is vectorised 4-wide (masked gathers) and this one is scalar, and
+under fast math the backend may reassociate and fuse multiply-adds (the host has FMA), which it
+does differently in the two. The interpolated flow then differs in the last float32 bit (seen
+in the cached lookups after the first step) and trajectories drift apart slowly: after 300
+steps on the default bed 2e-8 µm (1.2e-7 µm with frequent push-backs), in a channel with bonded
+blockages 3.5e-7 µm (tests/test_particles_layout.py).
+
+Launches per ``advance(n)``: ``begin_kernel`` (start-of-call flag and lookup refresh),
+ceil(n / steps_per_launch) ``steps_kernel`` launches (the steps unrolled with ``ti.static``; a
+runtime ``active`` count lets one compiled variant run fewer), ``end_kernel`` (positions back
+from the scratch buffer after an odd count, the rebuild due after the last step, y unwrapped,
+the sensed concentration, the step counter). Compile time grows faster than the unroll (first
+call on the loaded 2-core CPU machine: 4.3 s for 2 steps, 11.6 s for 4, 49 s for 8; Taichi's
+offline cache keeps it for later processes), so the CPU, where this layout serves the tests,
+unrolls 2 steps and CUDA ``STEPS_PER_LAUNCH_CUDA``. Each Taichi launch costs ~0.5 ms of Python
+here (argument handling of 17 arrays and 18 scalars), which a GPU run pays per launch too.
+
+On this CPU the layout takes 2.2-2.9x the time of the environment layout (64 and 512 envs of
+the training system on the default bed, 2 threads, alternating rounds), as expected: the same
+physics plus the launches, lookups through global memory instead of thread-local buffers, no
+vectorised short loops, and each list rebuild testing every pair twice. It is meant for
+CUDA, where 64 envs of 138 particles are 8832 threads instead of 64 (not measured here: no GPU
+in this session; ``benchmarks/gpu.py`` times it against both CPU and CUDA environment
+layouts).
+"""
+
+from typing import TYPE_CHECKING
+
+import taichi as ti
+import torch
+
+from taichi_capillary.grid import minimum_image_within
+from taichi_capillary.particles.forces import SIGMA_OVER_CUTOFF, bond_force, pair_force
+from taichi_capillary.particles.kernels import (
+    COUNTER_CAPS,
+    COUNTER_LIST_BUILDS,
+    COUNTER_LIST_OVERFLOWS,
+    COUNTER_PUSHBACKS,
+    F32_2,
+    F32_3,
+    F64_2,
+    F64_3,
+    I32_1,
+    I32_2,
+    I32_3,
+    I64_1,
+    I64_2,
+    euler_maruyama_step,
+    particle_noise,
+    refresh_lookup,
+    wall_and_flow_at,
+    wrap,
+)
+from taichi_capillary.particles.rng import split_u64
+from taichi_capillary.particles.walls import sample_packed, sample_scalar
+
+if TYPE_CHECKING:
+    from taichi_capillary.particles.engine import ParticleEngine
+
+LAYOUTS = ("auto", "environment", "particle")
+"""Engine layouts: ``environment`` (one thread per env, ``kernels.advance_kernel``),
+``particle`` (one thread per particle, this module) and ``auto`` (particle on CUDA,
+environment on the CPU)."""
+
+STEPS_PER_LAUNCH_CUDA = 8
+"""Steps unrolled into one ``steps_kernel`` launch on CUDA (compile-time, even; each step is
+one top-level loop, one CUDA kernel launch inside the Taichi launch)."""
+
+
+def resolve_layout(layout: str, arch: str) -> str:
+    """``environment`` or ``particle`` for the requested ``layout`` on ``arch`` ("cpu"/"cuda")."""
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    if layout == "auto":
+        return "particle" if arch == "cuda" else "environment"
+    return layout
+
+
+# ----------------------------------------------------------------------------------------------
+# Per-particle physics (@ti.func)
+# ----------------------------------------------------------------------------------------------
+
+
+@ti.func
+def build_own_list(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
+                   neighbour_count: I32_2, reference: F64_3, skin, width, height, periodic_x,
+                   bonds: ti.template(), first_bonded, bond_cutoff_sigma):
+    """Particle i's Verlet list: every j != i within a_i + a_j + skin (two blockages: their
+    bond cutoff + skin), in ascending j; returns 1 when the list overflowed the capacity.
+
+    Each pair is tested exactly as ``kernels.build_neighbour_list`` tests it (once, for
+    lo = min(i, j) and hi = max(i, j): separation r_hi - r_lo, reach (a_lo + skin) + a_hi), so
+    i's list holds the same entries in the same order there and here. Writes i's own list, count
+    and reference position only; reads the positions of its env.
+    """
+    n = position.shape[1]
+    capacity = neighbours.shape[2]
+    count = 0
+    for j in range(n):
+        if j != i:
+            lo = ti.min(i, j)
+            hi = ti.max(i, j)
+            dx = minimum_image_within(position[e, hi, 0] - position[e, lo, 0], width,
+                                      periodic_x)
+            dy = minimum_image_within(position[e, hi, 1] - position[e, lo, 1], height, 1)
+            reach = params[e, lo, 0] + skin + params[e, hi, 0]
+            if ti.static(bonds):
+                if lo >= first_bonded:  # and hi > lo: a blockage pair
+                    reach = (bond_cutoff_sigma * SIGMA_OVER_CUTOFF
+                             * (params[e, lo, 0] + params[e, hi, 0]) + skin)
+            if dx * dx + dy * dy < reach * reach:
+                if count < capacity:
+                    neighbours[e, i, count] = j
+                count += 1
+    neighbour_count[e, i] = count
+    reference[e, i, 0] = position[e, i, 0]
+    reference[e, i, 1] = position[e, i, 1]
+    return ti.select(count > capacity, 1, 0)
+
+
+@ti.func
+def gather_pair_force(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
+                      neighbour_count: I32_2, width, height, periodic_x, epsilon, extrapolation,
+                      bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon):
+    """The pair force on particle i of env e, (f_x, f_y): the body of
+    ``kernels.accumulate_pair_forces`` for one particle (pure gather over its list in ascending
+    j; all j when the list overflowed)."""
+    n = position.shape[1]
+    capacity = neighbours.shape[2]
+    xi = position[e, i, 0]
+    yi = position[e, i, 1]
+    ai = params[e, i, 0]
+    fxi = 0.0
+    fyi = 0.0
+    count = neighbour_count[e, i]
+    scan_all = count > capacity
+    stop = ti.select(scan_all, n, count)
+    for k in range(stop):
+        j = k
+        if not scan_all:
+            j = neighbours[e, i, k]
+        dx = ti.cast(minimum_image_within(position[e, j, 0] - xi, width, periodic_x), ti.f32)
+        dy = ti.cast(minimum_image_within(position[e, j, 1] - yi, height, 1), ti.f32)
+        cutoff = ai + params[e, j, 0]
+        if ti.static(bonds):
+            if i >= first_bonded and j >= first_bonded:
+                if j != i:
+                    fx, fy = bond_force(dx, dy, cutoff, bond_cutoff_sigma, bond_epsilon,
+                                        extrapolation)
+                    fxi += fx
+                    fyi += fy
+            elif j != i and dx * dx + dy * dy < cutoff * cutoff:
+                fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
+                fxi += fx
+                fyi += fy
+        elif j != i and dx * dx + dy * dy < cutoff * cutoff:
+            fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
+            fxi += fx
+            fyi += fy
+    return fxi, fyi
+
+
+@ti.func
+def moved_past_skin(e, i, x, y, reference: F64_3, skin, width, height, periodic_x):
+    """1 when particle i is farther than skin / 2 from its position at the last list build."""
+    dx = minimum_image_within(x - reference[e, i, 0], width, periodic_x)
+    dy = minimum_image_within(y - reference[e, i, 1], height, 1)
+    largest = ti.max(ti.cast(0.0, ti.f64), dx * dx + dy * dy)
+    return ti.select(4.0 * largest > skin * skin, 1, 0)
+
+
+@ti.func
+def rebuild_if_flagged(e, i, flag, position: F64_3, params: F32_3, neighbours: I32_3,
+                       neighbour_count: I32_2, reference: F64_3, counters: I64_2, skin, width,
+                       height, periodic_x, bonds: ti.template(), first_bonded,
+                       bond_cutoff_sigma):
+    """Particle i's share of its env's list rebuild when ``flag`` is up (integer counters by
+    atomic adds: one build per env, one overflow per overflowing particle)."""
+    if flag != 0:
+        overflowed = build_own_list(e, i, position, params, neighbours, neighbour_count,
+                                    reference, skin, width, height, periodic_x, bonds,
+                                    first_bonded, bond_cutoff_sigma)
+        if overflowed != 0:
+            ti.atomic_add(counters[e, COUNTER_LIST_OVERFLOWS], 1)
+        if i == 0:
+            ti.atomic_add(counters[e, COUNTER_LIST_BUILDS], 1)
+
+
+@ti.func
+def update_particle(
+    e, i, s, source: F64_3, orientation: F64_2, image: I32_2, params: F32_3,
+    env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1, counters: I64_2,
+    pair_x, pair_y, lookup: F32_3, n_robots, width, height, periodic_x, cap_fraction,
+    rotate_passive,
+):
+    """Step ``s`` of the call for particle i of env e: the update from its position in
+    ``source`` with the pair force (pair_x, pair_y) and the cached wall force and flow, and the
+    wrap (the update loop of ``kernels.advance_environment`` for one particle); returns the
+    new (x, y), which the caller stores."""
+    n = source.shape[1]
+    key0, key1 = split_u64(seed[e])
+    step_lo, step_hi = split_u64(step[e] + s)
+    n_single = n_robots
+    if rotate_passive != 0:
+        n_single = n
+    x = source[e, i, 0]
+    y = source[e, i, 1]
+    theta = orientation[e, i]
+    radius = params[e, i, 0]
+    action = 3
+    if i < n_robots:
+        action = actions[e, i]
+    gx, gy, g_theta = particle_noise(i, n_single, step_lo, step_hi, key0, key1)
+    x, y, theta, capped = euler_maruyama_step(
+        x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
+        pair_x + lookup[e, i, 0], pair_y + lookup[e, i, 1], lookup[e, i, 2], lookup[e, i, 3],
+        i < n_robots, action, env_params[e, 0], env_params[e, 1], env_params[e, 2],
+        i < n_single, cap_fraction, gx, gy, g_theta)
+    if capped != 0:
+        ti.atomic_add(counters[e, COUNTER_CAPS], 1)
+    y, crossed = wrap(y, height)
+    if periodic_x != 0:
+        x, crossed_x = wrap(x, width)
+    orientation[e, i] = theta
+    if crossed != 0:
+        image[e, i] += crossed
+    return x, y
+
+
+@ti.func
+def look_up_walls(
+    e, i, x, y, image: I32_2, params: F32_3, counters: I64_2, grid: F32_3, normal: F32_3,
+    reference: F64_3, lookup: F32_3, width, height, inv_dx, periodic_x, has_walls, has_grid,
+    epsilon, extrapolation, pushback_fraction, skin,
+):
+    """After :func:`update_particle` moved particle i to (x, y): the packed lookup there
+    (distance, flow), the full wall lookup within reach of a wall and the push-back where
+    needed, the (wall force, flow) cached for the next step in ``lookup[e, i]`` (the sampling
+    loop and the last loop of ``kernels.advance_environment`` for one particle). Returns
+    (x, y) after the push-back and 1 when the particle moved past skin / 2, else 0."""
+    if has_grid != 0:
+        radius = params[e, i, 0]
+        d, ux, uy = sample_packed(grid, ti.cast(x, ti.f32), ti.cast(y, ti.f32), inv_dx,
+                                  periodic_x)
+        nx = 0.0
+        ny = 0.0
+        fx = 0.0
+        fy = 0.0
+        if has_walls != 0 and d < radius:  # within reach of the wall: the full lookup
+            d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                extrapolation)
+        if has_walls != 0 and d < pushback_fraction * radius:
+            # fallback: move the centre back out along the normal, and count it
+            out = pushback_fraction * radius - d
+            x += out * nx
+            y += out * ny
+            y, crossed = wrap(y, height)
+            image[e, i] += crossed
+            d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+                x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
+                extrapolation)
+            ti.atomic_add(counters[e, COUNTER_PUSHBACKS], 1)
+        lookup[e, i, 0] = fx
+        lookup[e, i, 1] = fy
+        lookup[e, i, 2] = ux
+        lookup[e, i, 3] = uy
+    return x, y, moved_past_skin(e, i, x, y, reference, skin, width, height, periodic_x)
+
+
+# ----------------------------------------------------------------------------------------------
+# Kernels
+# ----------------------------------------------------------------------------------------------
+
+
+@ti.kernel
+def begin_kernel(
+    position: F64_3, params: F32_3, grid: F32_3, normal: F32_3, neighbour_count: I32_2,
+    reference: F64_3, lookup: F32_3, cache_valid: I32_1, flags: I32_2, width: ti.f64,
+    height: ti.f64, inv_dx: ti.f32, periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32,
+    epsilon: ti.f32, extrapolation: ti.f32, skin: ti.f32,
+):
+    """Start of a call: refresh the lookups of the envs whose cache is invalid, and raise
+    ``flags[e, 2]`` (read by step 0, as if set by step -1) when the env's list is missing or
+    stale."""
+    for e in range(position.shape[0]):
+        for c in ti.static(range(3)):
+            flags[e, c] = 0
+    for e, i in ti.ndrange(position.shape[0], position.shape[1]):
+        if cache_valid[e] == 0:
+            if has_grid != 0:
+                refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx,
+                               periodic_x, has_walls, epsilon, extrapolation)
+            else:
+                for c in ti.static(range(4)):
+                    lookup[e, i, c] = 0.0
+        stale = moved_past_skin(e, i, position[e, i, 0], position[e, i, 1], reference, skin,
+                                width, height, periodic_x)
+        if neighbour_count[e, 0] < 0 or stale != 0:
+            flags[e, 2] = 1
+    for e in range(position.shape[0]):
+        cache_valid[e] = 1
+
+
+@ti.kernel
+def steps_kernel(
+    position: F64_3, scratch: F64_3, orientation: F64_2, image: I32_2, params: F32_3,
+    env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1, counters: I64_2,
+    grid: F32_3, normal: F32_3, neighbours: I32_3, neighbour_count: I32_2, reference: F64_3,
+    lookup: F32_3, flags: I32_2, first: ti.i32, active: ti.i32, n_robots: ti.i32,
+    width: ti.f64, height: ti.f64, inv_dx: ti.f32, periodic_x: ti.i32, has_walls: ti.i32,
+    has_grid: ti.i32, epsilon: ti.f32, extrapolation: ti.f32, cap_fraction: ti.f32,
+    pushback_fraction: ti.f32, skin: ti.f32, rotate_passive: ti.i32, unroll: ti.template(),
+    bonds: ti.template(), first_bonded: ti.i32, bond_cutoff_sigma: ti.f32,
+    bond_epsilon: ti.f32,
+):
+    """Steps ``first .. first + active - 1`` of the call (``active`` <= ``unroll``, ``first``
+    a multiple of the even ``unroll``), one top-level loop over (env, particle) per step:
+    rebuild (when flagged), gather, update, look up. Even steps read ``position`` and write
+    ``scratch``, odd steps the reverse, so no thread reads a position another thread of the
+    same loop writes. ``step[e]`` still holds the step count at the start of the call."""
+    for u in ti.static(range(unroll)):
+        source = ti.static(position if u % 2 == 0 else scratch)
+        target = ti.static(scratch if u % 2 == 0 else position)
+        for e, i in ti.ndrange(position.shape[0], position.shape[1]):
+            if u < active:
+                s = first + u
+                if i == 0:
+                    flags[e, (s + 1) % 3] = 0  # raised by the next step, read by the one after
+                rebuild_if_flagged(e, i, flags[e, (s + 2) % 3], source, params, neighbours,
+                                   neighbour_count, reference, counters, skin, width, height,
+                                   periodic_x, bonds, first_bonded, bond_cutoff_sigma)
+                pair_x, pair_y = gather_pair_force(e, i, source, params, neighbours,
+                                                   neighbour_count, width, height, periodic_x,
+                                                   epsilon, extrapolation, bonds,
+                                                   first_bonded, bond_cutoff_sigma,
+                                                   bond_epsilon)
+                x, y = update_particle(e, i, s, source, orientation, image, params, env_params,
+                                       actions, seed, step, counters, pair_x, pair_y, lookup,
+                                       n_robots, width, height, periodic_x, cap_fraction,
+                                       rotate_passive)
+                x, y, moved = look_up_walls(e, i, x, y, image, params, counters, grid, normal,
+                                            reference, lookup, width, height, inv_dx,
+                                            periodic_x, has_walls, has_grid, epsilon,
+                                            extrapolation, pushback_fraction, skin)
+                target[e, i, 0] = x
+                target[e, i, 1] = y
+                if moved != 0:
+                    flags[e, s % 3] = 1
+
+
+@ti.kernel
+def end_kernel(
+    position: F64_3, scratch: F64_3, image: I32_2, y_unwrapped: F64_2, params: F32_3,
+    step: I64_1, counters: I64_2, neighbours: I32_3, neighbour_count: I32_2,
+    reference: F64_3, flags: I32_2, n_steps: ti.i32, n_robots: ti.i32, width: ti.f64,
+    height: ti.f64, periodic_x: ti.i32, skin: ti.f32, bonds: ti.template(),
+    first_bonded: ti.i32, bond_cutoff_sigma: ti.f32, sense: ti.template(), field: F32_2,
+    field_inv_dx: ti.f32, sensed: F32_2,
+):
+    """End of a call: the positions back from ``scratch`` after an odd number of steps, the
+    list rebuild due after the last step, y unwrapped, the chemical field at the robots
+    (``sense``, compile-time) and the step counter."""
+    for e, i in ti.ndrange(position.shape[0], position.shape[1]):
+        if n_steps % 2 == 1:
+            position[e, i, 0] = scratch[e, i, 0]
+            position[e, i, 1] = scratch[e, i, 1]
+    for e, i in ti.ndrange(position.shape[0], position.shape[1]):
+        rebuild_if_flagged(e, i, flags[e, (n_steps - 1) % 3], position, params, neighbours,
+                           neighbour_count, reference, counters, skin, width, height,
+                           periodic_x, bonds, first_bonded, bond_cutoff_sigma)
+        y_unwrapped[e, i] = ti.cast(image[e, i], ti.f64) * height + position[e, i, 1]
+        if ti.static(sense):
+            if i < n_robots:
+                sensed[e, i] = sample_scalar(field, ti.cast(position[e, i, 0], ti.f32),
+                                             ti.cast(position[e, i, 1], ti.f32), field_inv_dx,
+                                             periodic_x)
+    for e in range(position.shape[0]):
+        step[e] += n_steps
+
+
+# ----------------------------------------------------------------------------------------------
+# Driver
+# ----------------------------------------------------------------------------------------------
+
+
+def default_steps_per_launch(arch: str) -> int:
+    """Steps per ``steps_kernel`` launch: ``STEPS_PER_LAUNCH_CUDA`` on CUDA, 2 on the CPU."""
+    return STEPS_PER_LAUNCH_CUDA if arch == "cuda" else 2
+
+
+class ParticleParallel:
+    """The particle-parallel ``advance`` of one engine (holds the rebuild flags and the second
+    position buffer)."""
+
+    def __init__(self, engine: "ParticleEngine", steps_per_launch: int) -> None:
+        if steps_per_launch < 2 or steps_per_launch % 2:
+            raise ValueError(f"steps_per_launch must be even and >= 2 (the position buffers "
+                             f"alternate by step), got {steps_per_launch}")
+        self.engine = engine
+        self.steps_per_launch = int(steps_per_launch)
+        self.flags = torch.zeros((engine.n_envs, 3), dtype=torch.int32, device=engine.device)
+        self.scratch = torch.zeros_like(engine.position_um)
+
+    def advance(self, actions: torch.Tensor, n_steps: int) -> None:
+        """``n_steps`` >= 1 steps with ``actions [E, max(n_robots, 1)]`` int32 held fixed."""
+        g = self.engine
+        cfg = g.config
+        common = (g.width_um, g.height_um, 1.0 / g.dx_um, g.periodic_x, g.has_walls, g.has_grid,
+                  cfg.wca_epsilon_kt, cfg.force_extrapolation_fraction)
+        skin = cfg.neighbour_skin_um
+        bonds = g.n_blockages > 0
+        first_bonded = g.n_particles - g.n_blockages
+        begin_kernel(g.position_um, g._params, g._grid, g._normal, g._neighbour_count,
+                     g._reference, g._lookup, g._cache_valid, self.flags, *common, skin)
+        unroll = self.steps_per_launch
+        for first in range(0, n_steps, unroll):
+            steps_kernel(
+                g.position_um, self.scratch, g.orientation_rad, g.image, g._params,
+                g._env_params, actions, g._seed, g.step, g._counters, g._grid, g._normal,
+                g._neighbours, g._neighbour_count, g._reference, g._lookup, self.flags, first,
+                min(unroll, n_steps - first), g.n_robots, *common,
+                cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, skin,
+                int(cfg.rbc_rotational_diffusion), unroll, bonds, first_bonded,
+                cfg.bond_cutoff_sigma, cfg.bond_epsilon_kt)
+        end_kernel(g.position_um, self.scratch, g.image, g.y_unwrapped_um, g._params, g.step,
+                   g._counters, g._neighbours, g._neighbour_count, g._reference, self.flags,
+                   int(n_steps), g.n_robots, g.width_um, g.height_um, g.periodic_x, skin, bonds,
+                   first_bonded, cfg.bond_cutoff_sigma, g._sense, g._field_or_dummy,
+                   g._field_inv_dx, g._sensed)
