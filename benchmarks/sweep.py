@@ -23,6 +23,8 @@ import subprocess
 import sys
 import time
 
+import numpy as np
+
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
@@ -36,8 +38,8 @@ def worker(args: argparse.Namespace) -> None:
     from taichi_capillary.runtime import init_taichi, torch_device
     from taichi_capillary.scene import build_scene
     from taichi_capillary.sweeps import sweep_config
-    from taichi_capillary.sweeps.shard import deploy_members
-    from taichi_capillary.training import Member, Trainer
+    from taichi_capillary.sweeps.shard import deploy_members, deployment_particle_steps
+    from taichi_capillary.training import Member, Trainer, read_metrics
 
     torch.set_num_threads(args.threads)
     init_taichi(args.arch, threads=args.threads)
@@ -54,12 +56,22 @@ def worker(args: argparse.Namespace) -> None:
         tic = time.perf_counter()
         trainer.train(progress=False)
         train_s = time.perf_counter() - tic
+        simulation_s = float(np.nansum(read_metrics(Path(folder) / "train")["simulation_s"]
+                                       [args.warmup:, 0]))
         tic = time.perf_counter()
         deploy_members(sweep, Path(folder) / "train", Path(folder) / "deploy", scene,
                        torch_device())
         deploy_s = time.perf_counter() - tic
+    # particle-steps: a member's deployment (robots + RBCs), and a member-episode at the same
+    # particle count (decisions x steps per decision)
+    deploy_steps = deployment_particle_steps(sweep, scene.geometry)
+    per_second = deploy_steps / sweep.deploy_duration_s
+    episode_steps = per_second * sweep.task.decisions_per_episode * sweep.task.decision_interval_s
     print(json.dumps({"member_episodes": args.members * args.episodes, "train_s": train_s,
-                      "member_deploy_s": args.members * args.deploy_s, "deploy_s": deploy_s}))
+                      "member_deploy_s": args.members * args.deploy_s, "deploy_s": deploy_s,
+                      "train_engine_steps_per_s": args.members * args.episodes * episode_steps
+                      / simulation_s,
+                      "particle_steps_per_member_s": per_second}))
 
 
 def launch(workers: int, threads: int, args: argparse.Namespace) -> dict[str, float]:
@@ -78,8 +90,13 @@ def launch(workers: int, threads: int, args: argparse.Namespace) -> dict[str, fl
     # Rates add up only while the workers overlap; the slowest worker bounds the phase.
     train = sum(r["member_episodes"] for r in results) / max(r["train_s"] for r in results)
     deploy = sum(r["member_deploy_s"] for r in results) / max(r["deploy_s"] for r in results)
+    # the engine's rate inside training (simulation time only) and the deployment's rate, in
+    # particle-steps per wall second summed over the workers
+    engine = sum(r["train_engine_steps_per_s"] for r in results)
+    deployment = deploy * results[0]["particle_steps_per_member_s"]
     return {"workers": workers, "threads": threads, "member_episodes_per_s": train,
-            "trainings_per_hour": train * 3600 / 10_000, "deploy_member_s_per_s": deploy}
+            "trainings_per_hour": train * 3600 / 10_000, "deploy_member_s_per_s": deploy,
+            "train_engine_steps_per_s": engine, "deploy_steps_per_s": deployment}
 
 
 def main() -> None:
@@ -115,6 +132,9 @@ def main() -> None:
               f"{row['trainings_per_hour']:.1f} paper-length trainings/h "
               f"({60 / row['trainings_per_hour']:.2f} min per training, target <= 2); "
               f"deployment {row['deploy_member_s_per_s']:.0f} simulated member-s per s")
+        print(f"    particle-steps/s: engine while training {row['train_engine_steps_per_s']:.3g}, "
+              f"deployment {row['deploy_steps_per_s']:.3g} (ratio "
+              f"{row['deploy_steps_per_s'] / row['train_engine_steps_per_s']:.2f}, target >= 1)")
     print(f"scaling 1 -> {args.workers} workers: training "
           f"{many['member_episodes_per_s'] / one['member_episodes_per_s']:.2f}x, deployment "
           f"{many['deploy_member_s_per_s'] / one['deploy_member_s_per_s']:.2f}x")
