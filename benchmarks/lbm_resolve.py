@@ -10,14 +10,20 @@ a radius from every wall, so each disc lies in a vessel) the changed mask is sol
 - warm: from the free flow (``lbm.resolve_steady``), the same rule;
 - cold + RRE and warm + RRE: the same, with ``extrapolation_depth = --depth``;
 - warm + RRE + cut-flux rule: stopped when the mean cut flux has settled to ``--flux-tol``;
-- two-grid (plain, + RRE, + RRE + cut flux): the changed mask and the free one also on a 2x
-  coarser lattice (``lbm.twogrid``: nu / 4, depth / 2, same force), the coarse change of u and
-  rho prolongated onto the fine free state as the start (coarse re-solve included in the time);
+- pressure (plain, + RRE, + RRE + cut flux): ``lbm.resolve_steady(..., start="pressure")``,
+  the warm start plus the Darcy pressure change and 4 corrections of the running lattice
+  (``lbm.pressure_start``; network solves included in the time), at the same rules;
+- two-grid (plain, + RRE, + RRE + cut flux; ``--skip-two-grid`` leaves them out): the changed
+  mask and the free one also on a 2x coarser lattice (``lbm.twogrid``: nu / 4, depth / 2, same
+  force), the coarse change of u and rho prolongated onto the fine free state as the start
+  (coarse re-solve included in the time);
 
 and a tight reference (warm + RRE, tolerance 1e-10). Second scenario, the small change of an
 unblocking study: from that converged flow with robots, every robot moves by ``--move`` lattice
 units in a random direction and the same variants re-solve the moved mask (warm from the
-robots' flow). The variants of a configuration run one after the other, so they share the phase
+robots' flow). Third scenario (``--plugs``): one vessel crossing the middle row closed
+completely by a disc wider than the vessel (its flux drops to ~0, as a blockage does), re-solved
+from the free flow. The variants of a configuration run one after the other, so they share the phase
 of a busy host; ratios are per configuration, and their median and range over the
 configurations are printed. Errors are relative to the tight reference of the mask solved: the
 flux (mean over the cuts, the leak rate's numerator) and max |du| / max |u|.
@@ -28,7 +34,7 @@ re-solves of the first scenario with RRE and with plain stepping: steps and the 
 the configurations, in units of t.
 
 Usage: python benchmarks/lbm_resolve.py [--configs 4] [--radii 1.5 2.25 3.0] [--move 1 2.5]
-       [--depth 16] [--threads 2] [--skip-rules] [--quick]
+       [--depth 16] [--threads 2] [--plugs 1] [--skip-rules] [--skip-two-grid] [--quick]
 Timings are wall times of whole solves (compile excluded by a warm-up solve), nothing is a test.
 
 Measured 2026-12-16 (2 threads, load 2.2), time against the plain cold solve, median (range) over
@@ -55,6 +61,30 @@ coarse re-solve itself needs 2000-3000 coarse steps, because the slow mode after
 is the pressure equilibration across the high-resistance plugs, which the coarse lattice has
 too, and the coarse leak differs from the fine one by up to 3 % (0.851 against 0.821), which
 the fine finish must still relax.
+
+Pressure starts, measured 2026-12-16 (``--threads 1 --skip-rules --skip-two-grid --plugs 2``, 1
+thread, load 3.5-6.6 on 2 cores, so times are rough and steps exact), median (range) over 4
+configurations, 2 plugs: at the default rule (1e-6) the pressure start takes 2000-2100 steps
+where the plain warm start takes 9200-17800 and cold 11400-18200:
+
+    robots enter the free flow: pressure vs cold time 0.215 (0.12-0.35), steps 0.136
+        (0.115-0.175); vs warm time 0.24 (0.17-0.27), steps 0.146. With RRE (pressure + RRE:
+        RRE never extrapolates, the rule is met before 16 windows) vs cold + RRE: time 0.44
+        (0.39-0.68), steps 0.47. With RRE + cut flux vs warm + RRE + cut flux: time 0.59
+        (0.42-0.84), steps 0.47 (1500-1700 against 2200-3800), flux error <= 4.8e-6
+        against <= 7.1e-5.
+    robots moved by 1 lu: pressure vs warm time 0.25, steps 0.14 (1300-1800 steps); + RRE +
+        cut flux vs warm + RRE + cut flux: time 1.1 (0.55-1.35), steps 0.73: no faster.
+    robots moved by 2.5 lu: pressure vs warm time 0.19, steps 0.16; + RRE + cut flux: time 1.11
+        (0.91-1.3), steps 0.77: no faster.
+    one vessel closed by a plug (its flux 0, leak 0.90): pressure vs warm time 0.20, steps
+        0.13 (1700 against 11600-15300); + RRE + cut flux vs warm + RRE + cut flux: time 0.82,
+        steps 0.63, flux error <= 3.1e-7 against <= 2.3e-5.
+
+The pressure start spends 1200 steps in its corrections and ~0.5 s in two network builds
+(Brinkman conductance and LU of the pressure Laplacian, 38k cells each, at this load), so where
+RRE + the cut-flux rule already stop after ~2000 steps (small moves) it saves steps but no time;
+its answers at the same rule are more accurate (flux errors 10-200x smaller).
 """
 
 from __future__ import annotations
@@ -105,6 +135,26 @@ def moved_mask(mask: np.ndarray, discs, shift_lu: float, rng) -> np.ndarray:
     return out
 
 
+def plug_masks(mask: np.ndarray, count: int, seed: int):
+    """``count`` masks, each with one vessel crossing the middle row closed by a solid disc of
+    radius half its chord + 2 lu (wider than the vessel): [(mask, columns, row), ...]."""
+    ny, nx = mask.shape
+    row = ny // 2
+    fluid = mask[row] != 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], fluid.astype(int), [0]])))
+    runs = [np.arange(a, b) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    rng = np.random.default_rng(seed + 2)
+    rows, columns = np.mgrid[0:ny, 0:nx]
+    out = []
+    for k in rng.permutation(len(runs))[:count]:
+        run = runs[k]
+        centre, radius = (run[0] + run[-1]) / 2, len(run) / 2 + 2
+        new = mask.copy()
+        new[(columns - centre) ** 2 + (rows - row) ** 2 <= radius**2] = 0
+        out.append((new, run, row))
+    return out
+
+
 def run_variants(lbm, variants: dict, previous, new_mask, tight, rows: dict,
                  coarse_previous=None) -> None:
     """Solve ``new_mask`` with each variant (warm ones from ``previous``; "two-grid" ones from
@@ -118,8 +168,12 @@ def run_variants(lbm, variants: dict, previous, new_mask, tight, rows: dict,
                 lambda c=config: resolve_steady_batch_two_grid(
                     previous, coarse_previous, new_mask[None], c,
                     coarse_config=coarse_settings(c))[0])
+        elif warm == "pressure":
+            result, seconds = timed(lambda c=config: lbm.resolve_steady(
+                previous, new_mask, c, start="pressure"))
         elif warm:
-            result, seconds = timed(lbm.resolve_steady, previous, new_mask, config)
+            result, seconds = timed(lambda c=config: lbm.resolve_steady(
+                previous, new_mask, c, start="populations"))
         else:
             result, seconds = timed(lbm.solve_steady, new_mask, config)
         flux_error = abs(result.mean_flux / tight.mean_flux - 1)
@@ -149,6 +203,13 @@ def summarise(rows: dict, title: str) -> None:
             a, b = np.array(rows[two_grid]), np.array(rows[warm])
             print(f"  {two_grid} vs {warm} (the coarse correction alone): time "
                   f"{spread(a[:, 0] / b[:, 0])}, fine steps {spread(a[:, 1] / b[:, 1])}")
+    for pressure, other in (("pressure", "warm"), ("pressure", "cold"),
+                            ("pressure + RRE", "warm + RRE"), ("pressure + RRE", "cold + RRE"),
+                            ("pressure + RRE + cut flux", "warm + RRE + cut flux")):
+        if pressure in rows and other in rows:
+            a, b = np.array(rows[pressure]), np.array(rows[other])
+            print(f"  {pressure} vs {other} (same rule): time {spread(a[:, 0] / b[:, 0])}, "
+                  f"steps {spread(a[:, 1] / b[:, 1])}")
 
 
 def timed(solve, *args):
@@ -176,6 +237,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=18)
     parser.add_argument("--skip-rules", action="store_true",
                         help="leave out the table of stopping rules at several tolerances")
+    parser.add_argument("--skip-two-grid", action="store_true",
+                        help="leave out the two-grid variants")
+    parser.add_argument("--plugs", type=int, default=1,
+                        help="configurations of the third scenario: one vessel closed by a plug")
     parser.add_argument("--quick", action="store_true",
                         help="two configurations, no plain cold/warm solves")
     args = parser.parse_args()
@@ -209,12 +274,16 @@ def main() -> None:
     print(f"coarse (2x) free flow from rest: {coarse_free.steps} steps, {coarse_s:.1f} s "
           "(once per bed, like the fine free flow)")
     variants = {"warm + RRE": (True, rre), "cold + RRE": (False, rre),
-                "warm + RRE + cut flux": (True, flux_rule)}
+                "warm + RRE + cut flux": (True, flux_rule),
+                "pressure + RRE": ("pressure", rre),
+                "pressure + RRE + cut flux": ("pressure", flux_rule)}
     if not args.quick:
-        variants = {"cold": (False, base), "warm": (True, base), **variants}
+        variants = {"cold": (False, base), "warm": (True, base), "pressure": ("pressure", base),
+                    **variants}
     moved_variants = dict(variants)
-    variants.update({"two-grid": ("two-grid", base), "two-grid + RRE": ("two-grid", rre),
-                     "two-grid + RRE + cut flux": ("two-grid", flux_rule)})
+    if not args.skip_two_grid:
+        variants.update({"two-grid": ("two-grid", base), "two-grid + RRE": ("two-grid", rre),
+                         "two-grid + RRE + cut flux": ("two-grid", flux_rule)})
     entered, moved = {}, {}
     rule_cases = [(stepping, rule, t) for stepping, tolerances in
                   (("RRE", (1e-3, 1e-4, 1e-5)), ("plain", (1e-3, 1e-4)))
@@ -225,7 +294,7 @@ def main() -> None:
     for k, (new_mask, discs) in enumerate(robot_masks(mask, args.radii, dx_um, configs,
                                                       args.seed)):
         tight = lbm.resolve_steady(free, new_mask, rre.replace(tolerance=1e-10),
-                                   keep_populations=True)
+                                   keep_populations=True, start="populations")
         print(f"configuration {k}: discs (j, i, r_lu) {discs}; {int(mask.sum() - new_mask.sum())}"
               f" cells blocked; leak rate Q/Q_free = {tight.mean_flux / free.mean_flux:.4f} "
               f"(tight: {tight.steps} steps)")
@@ -233,20 +302,33 @@ def main() -> None:
         for (stepping, rule, t), found in rule_rows.items():
             config = (rre if stepping == "RRE" else base).replace(stop_rule=rule,
                                                                   flux_tolerance=t, tolerance=t)
-            result = lbm.resolve_steady(free, new_mask, config)
+            result = lbm.resolve_steady(free, new_mask, config, start="populations")
             found.append((result.steps, abs(result.mean_flux / tight.mean_flux - 1) / t))
         for shift in args.move:
             shifted = moved_mask(mask, discs, shift, rng)
-            moved_tight = lbm.resolve_steady(tight, shifted, rre.replace(tolerance=1e-10))
+            moved_tight = lbm.resolve_steady(tight, shifted, rre.replace(tolerance=1e-10),
+                                             start="populations")
             print(f"  robots moved by {shift} lu ({int((shifted != new_mask).sum())} cells "
                   f"changed): leak rate changes by "
                   f"{moved_tight.mean_flux / tight.mean_flux - 1:+.2e}")
             run_variants(lbm, moved_variants, tight, shifted, moved_tight,
                          moved.setdefault(shift, {}))
 
+    plugged = {}
+    for k, (plug_mask, columns, row) in enumerate(plug_masks(mask, args.plugs, args.seed)):
+        tight = lbm.resolve_steady(free, plug_mask, rre.replace(tolerance=1e-10),
+                                   start="populations")
+        vessel = tight.velocity[row, columns, 1].sum() / free.velocity[row, columns, 1].sum()
+        print(f"plug {k}: vessel at row {row}, columns {columns[0]}-{columns[-1]} closed "
+              f"({int(mask.sum() - plug_mask.sum())} cells); its flux / free {vessel:.1e}, "
+              f"leak rate {tight.mean_flux / free.mean_flux:.4f}")
+        run_variants(lbm, moved_variants, free, plug_mask, tight, plugged)
+
     summarise(entered, f"robots entering the free flow, {configs} configurations")
     for shift, rows in moved.items():
         summarise(rows, f"robots moved by {shift} lu from their converged flow")
+    if plugged:
+        summarise(plugged, f"one vessel closed by a plug, {args.plugs} configurations")
     if rule_rows:
         print("\nstopping rules on the warm re-solves of the first scenario: steps and flux "
               "error / tolerance, median (range)")

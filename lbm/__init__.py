@@ -6,7 +6,9 @@ optional linear depth friction, float32 or float64, Taichi CPU or CUDA. Only flu
 stored, several steps run per kernel launch, and several same-size masks can be advanced in one
 launch (``BatchedLattice``). Warm re-solves after a change of the mask: ``lbm.resolve``;
 solid discs (robots, blockages) rasterised into a mask: ``lbm.obstacles``; warm starts
-corrected by a re-solve on a 2x coarser lattice: ``lbm.twogrid``.
+corrected by a re-solve on a 2x coarser lattice: ``lbm.twogrid``; warm starts that carry the
+network's pressure change (a Darcy model, ``resolve_steady(..., start="pressure")``):
+``lbm.pressure_start``.
 Taichi must be initialised by the caller before a lattice is built.
 """
 
@@ -14,6 +16,7 @@ from lbm.batch import BatchedLattice, Measures
 from lbm.config import SolverConfig
 from lbm.lattice import Topology, build_topology, depth_friction_lu, trt_rates
 from lbm.obstacles import add_discs, solid_discs
+from lbm.pressure_start import PressureStartConfig
 from lbm.resolve import (
     periodic_components,
     resolve_steady,
@@ -25,6 +28,7 @@ from lbm.solver import SteadyFlow, run_to_steady, solve_steady, solve_steady_bat
 __all__ = [
     "BatchedLattice",
     "Measures",
+    "PressureStartConfig",
     "SolverConfig",
     "SteadyFlow",
     "Topology",

@@ -16,26 +16,46 @@ The last point is what makes a warm and a cold solve tend to the same steady sta
 mass of a connected region is the only quantity a step conserves, and the steady state of a
 region depends on it (a uniform density offset eps changes u by a relative eps). Without it the
 warm answer would differ from the cold one by the mass the removed cells carried.
+
+``resolve_steady(..., start="pressure")`` adds the network's pressure change to that start and
+corrects the running lattice a few times (``lbm.pressure_start``): the slow mode of a plain warm
+start, the pressure equilibration across the network, is then gone before the stopping rule
+takes over.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
 
 from lbm.config import SolverConfig
 from lbm.lattice import WEIGHTS
-from lbm.solver import ProgressCallback, SteadyFlow, solve_steady_batch
+from lbm.solver import ProgressCallback, SteadyFlow, run_to_steady, solve_steady_batch
+
+if TYPE_CHECKING:
+    from lbm.pressure_start import PressureStartConfig
+
+START_MODES = ("populations", "pressure")
+"""Warm starts of ``resolve_steady``: "populations" (``transfer_populations``), "pressure"
+(that plus the Darcy pressure change and running corrections, ``lbm.pressure_start``)."""
 
 
-def periodic_components(mask: np.ndarray) -> tuple[np.ndarray, int]:
-    """Label the 8-connected fluid regions of ``mask`` [ny, nx], periodic in y (not in x).
+def periodic_components(mask: np.ndarray, connectivity: int = 8) -> tuple[np.ndarray, int]:
+    """Label the connected fluid regions of ``mask`` [ny, nx], periodic in y (not in x).
+
+    ``connectivity`` 8 (the D2Q9 links, default) or 4 (faces only, as a five-point stencil).
 
     Returns:
         (labels int64 [ny, nx] with 0 in walls and 1..count in fluid, count).
     """
+    if connectivity not in (4, 8):
+        raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
     fluid = np.asarray(mask) != 0
-    labels, count = ndimage.label(fluid, structure=np.ones((3, 3), dtype=bool))
+    structure = ndimage.generate_binary_structure(2, 2 if connectivity == 8 else 1)
+    labels, count = ndimage.label(fluid, structure=structure)
     if count == 0 or fluid.shape[0] < 2:
         return labels.astype(np.int64), int(count)
     parent = np.arange(count + 1)
@@ -48,7 +68,8 @@ def periodic_components(mask: np.ndarray) -> tuple[np.ndarray, int]:
 
     top, bottom = labels[-1], labels[0]
     nx = fluid.shape[1]
-    for shift in (-1, 0, 1):  # top row cell i touches bottom row cells i - 1, i, i + 1
+    # top row cell i touches bottom row cells i - 1, i, i + 1 (8) or i only (4)
+    for shift in (-1, 0, 1) if connectivity == 8 else (0,):
         lo, hi = max(0, -shift), min(nx, nx - shift)
         a = top[lo:hi]
         b = bottom[lo + shift:hi + shift]
@@ -138,13 +159,21 @@ def resolve_steady_batch(
     config: SolverConfig,
     progress: ProgressCallback | None = None,
     keep_populations: bool = False,
+    start: str = "populations",
+    pressure: PressureStartConfig | None = None,
 ) -> list[SteadyFlow]:
     """Re-solve B changed masks [B, ny, nx] of ``previous``'s grid, all warm-started from it.
 
     ``previous`` must carry its populations (solved with ``keep_populations=True``). The
     masks are solved together in one batched lattice (``solve_steady_batch``); ``steps`` count
-    from the warm start.
+    from the warm start. ``start``: "populations" (the state transferred by
+    ``transfer_populations``) or "pressure" (that plus the Darcy pressure change and
+    ``pressure.cycles`` corrections of the running lattice, ``lbm.pressure_start``; their steps
+    are included in ``steps`` and in ``max_steps``). ``pressure``: a
+    ``lbm.pressure_start.PressureStartConfig`` (default settings when None).
     """
+    if start not in START_MODES:
+        raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
     state = _previous_state(previous)
     masks = np.asarray(masks)
     if masks.ndim == 2:
@@ -152,8 +181,40 @@ def resolve_steady_batch(
     if masks.shape[1:] != previous.mask.shape:
         raise ValueError(f"masks of shape {masks.shape[1:]} do not match the previous flow's "
                          f"grid {previous.mask.shape}")
-    initial = np.stack([transfer_populations(state, previous.mask, mask) for mask in masks])
-    return solve_steady_batch(masks, config, progress, initial, keep_populations)
+    if start == "populations":
+        initial = np.stack([transfer_populations(state, previous.mask, mask) for mask in masks])
+        return solve_steady_batch(masks, config, progress, initial, keep_populations)
+    return _resolve_from_pressure(previous.mask, state, masks, config, progress,
+                                  keep_populations, pressure)
+
+
+def _resolve_from_pressure(previous_mask: np.ndarray, state: np.ndarray, masks: np.ndarray,
+                           config: SolverConfig, progress: ProgressCallback | None,
+                           keep_populations: bool,
+                           settings: PressureStartConfig | None) -> list[SteadyFlow]:
+    """``resolve_steady_batch`` from ``lbm.pressure_start`` starts (state: the previous
+    populations on ``previous_mask``)."""
+    from lbm import pressure_start
+    from lbm.batch import BatchedLattice
+
+    settings = settings or pressure_start.PressureStartConfig()
+    physics = (config.viscosity_lu, config.friction_lu, config.force_lu)
+    old = pressure_start.network(previous_mask, *physics)
+    networks = [pressure_start.network(mask, *physics) for mask in masks]
+    initial = np.stack([pressure_start.pressure_start(state, old, net)
+                        for net in networks])
+    per_cycle = settings.relax_steps + settings.rate_window_steps
+    # the corrections leave at least one step of max_steps to the stopping rule
+    settings = dataclasses.replace(
+        settings, cycles=min(settings.cycles, (config.max_steps - 1) // per_cycle))
+    with BatchedLattice(masks, config) as lattice:
+        lattice.warm_start(initial)
+        before = pressure_start.correct_running(lattice, networks, settings)
+        results = run_to_steady(lattice, config.replace(max_steps=config.max_steps - before),
+                                progress, keep_populations)
+    return [dataclasses.replace(r, steps=r.steps + before,
+                                history=r.history + np.array([before, 0.0, 0.0, 0.0]))
+            for r in results]
 
 
 def resolve_steady(
@@ -162,10 +223,13 @@ def resolve_steady(
     config: SolverConfig,
     progress: ProgressCallback | None = None,
     keep_populations: bool = False,
+    start: str = "populations",
+    pressure: PressureStartConfig | None = None,
 ) -> SteadyFlow:
     """Re-solve one changed mask [ny, nx] warm-started from ``previous``; see the batch form."""
     mask = np.asarray(mask)
     if mask.ndim != 2:
         raise ValueError(f"mask must be 2-D [ny, nx], got shape {mask.shape}; "
                          "use resolve_steady_batch for several masks")
-    return resolve_steady_batch(previous, mask[None], config, progress, keep_populations)[0]
+    return resolve_steady_batch(previous, mask[None], config, progress, keep_populations,
+                                start, pressure)[0]

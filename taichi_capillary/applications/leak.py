@@ -6,8 +6,9 @@ in y), and the cell containing the centre is always solid. Solid cells are full 
 bounce-back), so a gap narrower than about one cell between two discs is closed.
 
 The flow with the discs is re-solved at the same body force, warm-started from the free flow
-(``lbm.resolve_steady_batch``: many configurations advanced in one launch, reduced-rank
-extrapolation, and the "cut_flux" stopping rule watching the cut). The leak of a vessel is its
+(``lbm.resolve_steady_batch``: many configurations advanced in one launch, the Darcy-network
+pressure start of ``lbm.pressure_start``, reduced-rank extrapolation, and the "cut_flux"
+stopping rule watching the cut). The leak of a vessel is its
 flux through the cut between the row of cells containing ``cut_y_um`` and the next row up,
 divided by its flux in the free flow solved here with the same settings; the total leak is the
 same for the whole cut. The vessels are the fluid runs of that row in the free mask. A
@@ -53,6 +54,12 @@ class LeakConfig:
     """Step cap per solve; a solve that reaches it is reported with converged = False."""
     batch_size: int = 8
     """Configurations advanced together in one batched lattice."""
+    start: str = "pressure"
+    """Warm start of the re-solves (``lbm.resolve_steady_batch``): "pressure" (the free
+    populations plus the Darcy-network pressure change of the discs and its corrections,
+    ``lbm.pressure_start``: 0.45x the time of "populations" on batches of 4 robot
+    configurations of the default bed, flux errors 4.5e-6 against 2.2e-5) or "populations"
+    (the free populations transferred to the new mask)."""
 
     def __post_init__(self) -> None:
         require(np.isfinite(self.cut_y_um), f"cut_y_um must be finite, got {self.cut_y_um}")
@@ -66,6 +73,8 @@ class LeakConfig:
                 f"max_steps must be an integer >= 100, got {self.max_steps!r}")
         require(isinstance(self.batch_size, int) and self.batch_size >= 1,
                 f"batch_size must be a positive integer, got {self.batch_size!r}")
+        require(self.start in ("pressure", "populations"),
+                f"start must be 'pressure' or 'populations', got {self.start!r}")
 
 
 @dataclass(frozen=True)
@@ -177,7 +186,7 @@ class LeakSolver:
         for start in range(0, len(changed), size):
             chunk = changed[start:start + size]
             solved = lbm.resolve_steady_batch(self.free, np.stack([masks[i] for i in chunk]),
-                                              self.resolve_settings)
+                                              self.resolve_settings, start=self.config.start)
             for index, flow in zip(chunk, solved, strict=True):
                 columns = flow.cut_flux_per_column
                 results[index] = LeakResult(
