@@ -167,8 +167,9 @@ def _unblocking_setup_panel(ax, entry: dict[str, Any] | None, title: str) -> Non
     if "blockage_initial_um" in entry:
         _discs(ax, entry["blockage_initial_um"], 1.2, height, facecolor="#D55E00",
                edgecolor="none", alpha=0.8)
-    if "blockage_final_um" in entry:
-        _discs(ax, entry["blockage_final_um"], 1.2, height, facecolor="none",
+    if "blockage_final_um" in entry:  # NaN rows: particles that left through the outflow
+        final = np.asarray(entry["blockage_final_um"], dtype=float).reshape(-1, 2)
+        _discs(ax, final[np.isfinite(final).all(axis=1)], 1.2, height, facecolor="none",
                edgecolor="#F0E442", linewidth=0.5)
     if "robot_initial_um" in entry:
         robots = np.asarray(entry["robot_initial_um"]).reshape(-1, 2)
@@ -196,6 +197,9 @@ def _restoration_panel(ax, unblocking: dict[str, Any] | None) -> None:
                color=STATE_COLOURS[state], hatch=STATE_HATCHES[state], edgecolor="black",
                linewidth=0.4, label=state.replace("_leak", ""))
     labels = [f"{n}\n({'cleared' if arrangements[n].get('cleared') else 'not cleared'})"
+              + (f"\n{arrangements[n]['blockage_removed_at_outflow']}/"
+                 f"{arrangements[n]['blockage_particles']} carried out"
+                 if "blockage_removed_at_outflow" in arrangements[n] else "")
               for n in names]
     ax.set_xticks(np.arange(len(names)), labels)
     ax.set_ylabel("total leak (flux / healthy)")

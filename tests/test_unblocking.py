@@ -140,6 +140,37 @@ def test_an_obstacle_group_takes_the_mean_velocity_of_its_fluid_shell() -> None:
             assert out[r, c] == pytest.approx(mean)
 
 
+def test_each_particle_takes_the_mean_velocity_of_the_fluid_next_to_its_own_disc() -> None:
+    from taichi_capillary.applications.blockages import particle_shell_flow
+
+    ny, nx, dx, a, shell = 30, 40, 0.5, 1.2, 0.8
+    geometry_mask = np.ones((ny, nx), dtype=np.uint8)
+    geometry_mask[:, :2] = 0
+    # two touching particles, and one on the periodic seam (the domain is 15 um tall)
+    centres = np.array([[8.0, 5.0], [10.3, 5.2], [15.0, 14.6]])
+    j, i = np.mgrid[0:ny, 0:nx]
+    px, py = (i + 0.5) * dx, (j + 0.5) * dx
+
+    def periodic_distance(x: float, y: float) -> np.ndarray:
+        dy = np.abs(py - y)
+        return np.hypot(px - x, np.minimum(dy, ny * dx - dy))
+
+    inside = np.zeros((ny, nx), dtype=bool)
+    for x, y in centres:
+        inside |= periodic_distance(x, y) <= a
+    flow_mask = geometry_mask * ~inside
+    velocity = np.stack([0.1 * i + 0.01 * j, -0.02 * j], axis=-1) * (flow_mask != 0)[..., None]
+    out = particle_shell_flow(velocity, geometry_mask, flow_mask, centres, a, shell, dx)
+    fluid = flow_mask != 0
+    assert np.array_equal(out[fluid], velocity[fluid])
+    assert np.all(out[geometry_mask == 0] == 0)
+    distance = np.stack([periodic_distance(x, y) for x, y in centres])
+    means = [velocity[fluid & (d <= a + shell)].mean(axis=0) for d in distance]
+    assert not np.allclose(means[0], means[1])  # the two touching particles differ
+    for r, c in zip(*np.nonzero(inside & (geometry_mask != 0)), strict=True):
+        assert out[r, c] == pytest.approx(means[int(np.argmin(distance[:, r, c]))])
+
+
 def test_the_vessel_flux_at_a_site_is_summed_over_the_run_that_contains_it() -> None:
     mask = np.zeros((10, 20), dtype=np.uint8)
     mask[:, 2:6] = 1

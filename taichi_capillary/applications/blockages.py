@@ -16,10 +16,14 @@ and the flow their particles feel (SPEC section 8).
   carries at least ``open_fraction`` of its free flux again. A cleared site stays cleared (its
   source is switched off).
 * Flow felt by the particles (``obstacle_flow``): the flow re-solved with the blockage
-  particles as solid discs. The solve gives no velocity inside the discs, so every connected
-  group of solid disc cells takes the mean velocity of the fluid within ``shell_um`` of it: an
-  intact plug that seals a vessel sits in near-still fluid, a loose particle in a flowing vessel
-  moves with the fluid around it.
+  particles as solid discs. The solve gives no velocity inside the discs, so either each
+  particle's disc takes the mean velocity of the fluid within ``shell_um`` of that disc
+  ("particle", ``particle_shell_flow``: each particle feels the drag of the fluid next to it, so
+  the part of a plug that reaches into a stream is pulled by it, and a particle with no fluid
+  next to it, inside a plug, feels still fluid), or every connected group of solid disc cells
+  takes the mean velocity of the fluid within ``shell_um`` of the group ("group": the plug
+  dragged as one rigid body). Either way an intact plug that seals a vessel sits in
+  near-still fluid and a loose particle in a flowing vessel moves with the fluid around it.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ from taichi_capillary.config import require
 from taichi_capillary.geometry import Geometry, GeometryError, vessel_runs
 
 ARRANGEMENTS = ("vertical", "horizontal")
+OBSTACLE_VELOCITIES = ("particle", "group")
 
 
 def clearance_rule(radius_um: float, every_s: float, open_fraction: float | None) -> str:
@@ -273,6 +278,52 @@ def obstacle_flow(velocity: np.ndarray, geometry_mask: np.ndarray, flow_mask: np
     return out
 
 
+def particle_shell_flow(velocity: np.ndarray, geometry_mask: np.ndarray, flow_mask: np.ndarray,
+                        centres_um: np.ndarray, radius_um: float, shell_um: float,
+                        dx_um: float) -> np.ndarray:
+    """The flow felt by the particles [ny, nx, 2], particle by particle.
+
+    Like ``obstacle_flow``, but every obstacle cell (fluid in ``geometry_mask``, solid in
+    ``flow_mask``) takes the mean velocity of the re-solved fluid cells whose centres lie within
+    ``radius_um + shell_um`` of the particle nearest to it (``centres_um`` [n, 2], minimum
+    image in y; zero when no fluid cell lies there). Wall and fluid cells are unchanged."""
+    out = np.array(velocity, dtype=np.float64, copy=True)
+    obstacle = (np.asarray(geometry_mask) != 0) & (np.asarray(flow_mask) == 0)
+    centres = np.asarray(centres_um, dtype=np.float64).reshape(-1, 2)
+    if not obstacle.any() or len(centres) == 0:
+        return out
+    fluid = np.asarray(flow_mask) != 0
+    ny, nx = obstacle.shape
+    height = ny * dx_um
+    reach = radius_um + shell_um
+    span = int(np.ceil(reach / dx_um)) + 1
+    means = np.zeros((len(centres), 2))
+    for k, (x, y) in enumerate(centres):
+        i0, j0 = int(np.floor(x / dx_um)), int(np.floor(y / dx_um))
+        columns = np.arange(max(i0 - span, 0), min(i0 + span + 1, nx))
+        rows = np.arange(j0 - span, j0 + span + 1)
+        cx = (columns + 0.5) * dx_um - x
+        cy = (rows + 0.5) * dx_um - y
+        near = (cx[None, :] ** 2 + cy[:, None] ** 2) <= reach ** 2
+        window = np.ix_(rows % ny, columns)
+        chosen = near & fluid[window]
+        if chosen.any():
+            means[k] = out[window][chosen].mean(axis=0)
+    j, i = np.nonzero(obstacle)
+    px, py = (i + 0.5) * dx_um, (j + 0.5) * dx_um
+    nearest = np.empty(len(j), dtype=np.int64)
+    best = np.full(len(j), np.inf)
+    for k, (x, y) in enumerate(centres):
+        dy = py - y
+        dy -= height * np.round(dy / height)
+        distance = (px - x) ** 2 + dy ** 2
+        closer = distance < best
+        best[closer] = distance[closer]
+        nearest[closer] = k
+    out[j, i] = means[nearest]
+    return out
+
+
 class ObstacleFlow:
     """The flow re-solved around the blockage particles, warm-started from the last re-solve.
 
@@ -281,10 +332,16 @@ class ObstacleFlow:
         radius_um: blockage particle radius (the discs rasterised by ``leak.masked``).
         shell_um: see ``obstacle_flow``.
         flux_tolerance: relative cut-flux tolerance of each re-solve.
+        min_move_um: a re-solve is skipped unless some particle has moved this far.
+        per: "particle" (``particle_shell_flow``) or "group" (``obstacle_flow``).
     """
 
     def __init__(self, leak: Any, radius_um: float, shell_um: float,
-                 flux_tolerance: float, min_move_um: float = 0.0) -> None:
+                 flux_tolerance: float, min_move_um: float = 0.0, per: str = "particle",
+                 ) -> None:
+        require(per in OBSTACLE_VELOCITIES,
+                f"per must be one of {OBSTACLE_VELOCITIES}, got {per!r}")
+        self.per = per
         self.leak = leak
         self.radius_um = float(radius_um)
         self.shell_um = float(shell_um)
@@ -299,12 +356,13 @@ class ObstacleFlow:
     def update(self, centres_um: np.ndarray) -> tuple[np.ndarray, float] | None:
         """(velocity [ny, nx, 2] in the free flow's normalisation, filled by ``obstacle_flow``;
         total cut flux / free) for blockages at ``centres_um``; None when no particle has moved
-        ``min_move_um`` since the last re-solve or the rasterised mask is the one solved last
-        (nothing to do)."""
+        ``min_move_um`` since the last re-solve (and none was added or removed) or the
+        rasterised mask is the one solved last (nothing to do)."""
         import lbm
 
         centres = np.asarray(centres_um, dtype=np.float64).reshape(-1, 2)
-        if self.solved_at is not None and len(centres):
+        if (self.solved_at is not None and len(centres)
+                and self.solved_at.shape == centres.shape):  # particles removed: solve
             step = centres - self.solved_at
             step[:, 1] -= self.leak.dx_um * self.leak.mask.shape[0] * np.round(
                 step[:, 1] / (self.leak.dx_um * self.leak.mask.shape[0]))
@@ -318,7 +376,12 @@ class ObstacleFlow:
         flow = lbm.resolve_steady(self.previous, mask, self.settings, keep_populations=True)
         self.previous = flow
         self.solves += 1
-        velocity = obstacle_flow(flow.velocity / self.normalisation, self.leak.mask, mask,
-                                 self.shell_um, self.leak.dx_um)
+        if self.per == "particle":
+            velocity = particle_shell_flow(flow.velocity / self.normalisation, self.leak.mask,
+                                           mask, centres, self.radius_um, self.shell_um,
+                                           self.leak.dx_um)
+        else:
+            velocity = obstacle_flow(flow.velocity / self.normalisation, self.leak.mask, mask,
+                                     self.shell_um, self.leak.dx_um)
         total = float(flow.cut_flux_per_column.sum() / self.leak.free_total_flux)
         return velocity, total

@@ -14,22 +14,37 @@ side by side in neighbouring vessels at one height, see ``blockages.arrangement_
    (``blockages.clearance_rule``) is checked; a cleared site's source is switched off (f is
    recombined from the active sources and the robots' sensors restart on it, so the switch
    itself is not sensed as a drop); when every site is cleared the robots
-   are switched off (removed from the leak mask) and the restored leak is measured with the
-   blockage particles where they are. A run that reaches ``max_duration_s`` first is
-   recorded with ``cleared = false`` and measured the same way. Times (``clearance_times_s``,
+   are switched off (idle, and never part of the leak mask). A run that reaches
+   ``max_duration_s`` first is recorded with ``cleared = false`` and goes on the same way;
+4. wash-out: with the robots off, the particles go on for ``washout_s`` in the flow (re-solved
+   as before, debris leaving through the outflow removed), and then the restored leak is
+   measured with the blockage particles where they are (the paper measured the final leak
+   "only after agent deactivation", the state the network is left in). Times (``clearance_times_s``,
    the recorded ``time_s``) count from the robots' start, after the settling.
+
+Debris (``outflow_removal``, default on): the bed is one cell of a longer network, periodic in
+y; a blockage particle carried out through the outflow (across the bottom y seam, downwards)
+goes on downstream to the venules, so it is removed from the system (the dynamics and the leak
+mask) and its exit time recorded (``remove_exited``), instead of re-entering through the feeder.
+
+Time step (``dt_s``, 0.5 ms): the bonded plugs need it; at the engine's 2 ms the displacement
+cap binds on 3-10 % of the particle-steps of a plug (``applications.pressed_plug``). The
+outputs give ``dt_s`` and ``caps_per_particle_step``.
 
 How a plug resists the stream (``flow_mode``): the flow is a fixed field, so a plug feels only
 the drag of the flow it sits in. "resolved" (default, the physical choice): every
 ``flow_update_s`` the flow is re-solved with the blockage particles as solid discs (robots and
 RBCs are not obstacles for it), warm-started from the previous re-solve, and the particles feel
-that flow (``blockages.obstacle_flow``): a plug that seals a vessel sits in near-still fluid, a
+that flow (``obstacle_velocity``: "particle", each blockage particle the mean of the fluid next
+to its own disc, ``blockages.particle_shell_flow``; or "group", each connected plug the mean of
+its shell, ``blockages.obstacle_flow``): a plug that seals a vessel sits in near-still fluid, a
 cleared vessel gets its flow back. "fixed" (the paper's): the free flow throughout; a plug then
 holds only where the vessel is too narrow for it to be carried on.
 
 Outputs (``run_unblocking``): ``OUT/unblocking.json`` and one ``OUT/<arrangement>.h5`` per
-arrangement (see ``write_arrangement``); an arrangement whose ``.h5`` and ``.json`` exist is not
-run again (resumable).
+arrangement (see ``write_arrangement``); an arrangement whose ``.h5`` and ``.json`` exist with
+the same settings (the list of arrangements aside) is not run again (resumable; arrangements
+run by separate processes into one folder are collected by a run that lists them all).
 """
 
 from __future__ import annotations
@@ -132,10 +147,14 @@ class _Arrangement:
             sources_um=tuple(map(tuple, self.sites)), upscale=config.upscale, combine="sum"))
         options = {"robot_start_y_min_fraction": config.robot_start_y_min_fraction,
                    **config.system}
-        system = from_mapping(SystemConfig, options, n_robots=config.n_robots,
-                              n_blockages=len(self.blockage_initial), blockage_radius_um=a,
-                              bond_epsilon_kt=blockage.bond_epsilon_kt,
-                              bond_cutoff_sigma=blockage.bond_cutoff_sigma)
+        self.system = system = from_mapping(
+            SystemConfig, options, n_robots=config.n_robots,
+            n_blockages=len(self.blockage_initial), blockage_radius_um=a,
+            bond_epsilon_kt=blockage.bond_epsilon_kt,
+            bond_cutoff_sigma=blockage.bond_cutoff_sigma, dt_s=config.dt_s)
+        self.device = device
+        self.free_flow = free_flow
+        self.flow_velocity = np.asarray(free_flow.velocity)
         self.engine = ParticleEngine(system, geometry, free_flow, self.field, n_envs=1,
                                      device=device)
         self.engine.set_env_parameters(radius_um=config.radius_um,
@@ -144,10 +163,16 @@ class _Arrangement:
         self.engine.set_blockage_start(self.blockage_initial)
         self.engine.reset()
         self.slices = self.engine.species_slices()
+        self.alive = np.ones(len(self.blockage_initial), dtype=bool)
+        """bool [n]: the blockage particles still in the bed (see ``remove_exited``)."""
+        self.exit_time_s = np.full(len(self.blockage_initial), np.nan)
+        """Time each blockage particle left through the outflow (NaN: still in the bed)."""
+        self.particle_steps = 0
         self.robot_initial = self.robot_positions()
         self.obstacles = (ObstacleFlow(self.leak, a, config.shell_um,
                                        config.dynamics_flux_tolerance,
-                                       config.flow_update_min_move_um)
+                                       config.flow_update_min_move_um,
+                                       config.obstacle_velocity)
                           if config.flow_mode == "resolved" else None)
         self.active = np.ones(len(self.sites), dtype=bool)
         self.sources = self.sites.copy()
@@ -164,7 +189,61 @@ class _Arrangement:
         self.update_flow()
 
     def blockage_positions(self) -> np.ndarray:
+        """[n_alive, 2]: the blockage particles still in the bed, in their original order."""
         return self.engine.position_um[0, self.slices["blockage"]].cpu().numpy().astype(float)
+
+    def blockage_positions_all(self) -> np.ndarray:
+        """[n, 2]: every blockage particle, NaN for those that left through the outflow."""
+        out = np.full((len(self.alive), 2), np.nan)
+        out[self.alive] = self.blockage_positions()
+        return out
+
+    def advance(self, actions: Any, n_steps: int) -> None:
+        self.engine.advance(actions, n_steps)
+        self.particle_steps += n_steps * self.engine.n_particles
+
+    def remove_exited(self) -> bool:
+        """Remove the blockage particles that crossed the outflow (the bottom y seam, image
+        count below zero, i.e. carried downwards out of the bed); True if any left.
+
+        The engine is rebuilt with the others: its state (positions, orientations, periodic
+        images, step and random-number counters, safety counters) is carried over particle by
+        particle, the Verlet lists and wall caches are rebuilt, and the current flow and
+        chemical field are handed over again. Robots and RBCs keep their indices (the
+        blockages are the last particles), so their noise streams continue unchanged."""
+        from dataclasses import replace
+
+        from taichi_capillary.particles import ParticleEngine
+
+        if not self.config.outflow_removal or not self.alive.any():
+            return False
+        image = self.engine.image[0, self.slices["blockage"]].cpu().numpy()
+        leaving = image < 0
+        if not leaving.any():
+            return False
+        alive_index = np.flatnonzero(self.alive)
+        self.exit_time_s[alive_index[leaving]] = self.time_s
+        self.alive[alive_index[leaving]] = False
+        old = self.engine
+        start = old.n_particles - old.n_blockages
+        keep = torch.from_numpy(np.concatenate([np.arange(start),
+                                                start + np.flatnonzero(~leaving)]))
+        state = old.state_dict()
+        for name, value in state.items():
+            if (isinstance(value, torch.Tensor) and value.ndim >= 2
+                    and value.shape[1] == old.n_particles and name != "_counters"):
+                state[name] = value[:, keep.to(value.device)].contiguous()
+        state["_neighbour_count"].fill_(-1)  # indices changed: rebuild the Verlet lists
+        state["_cache_valid"].zero_()
+        system = replace(self.system, n_blockages=int(self.alive.sum()))
+        engine = ParticleEngine(system, self.geometry, self.free_flow, self.field, n_envs=1,
+                                device=self.device)
+        engine.load_state_dict(state)
+        engine.set_flow(self.flow_velocity)
+        engine.set_concentration(self.concentration())
+        self.engine = engine
+        self.slices = engine.species_slices()
+        return True
 
     def robot_positions(self) -> np.ndarray:
         return self.engine.position_um[0, self.slices["robot"]].cpu().numpy().astype(float)
@@ -176,6 +255,7 @@ class _Arrangement:
         update = self.obstacles.update(self.blockage_positions())
         if update is not None:
             velocity, self.dynamics_leak = update
+            self.flow_velocity = velocity
             self.engine.set_flow(velocity)
             self.site_flux = vessel_flux_ratio(self.obstacles.previous.velocity,
                                                self.leak.free.velocity, self.leak.mask,
@@ -187,10 +267,13 @@ class _Arrangement:
             return np.ones(len(self.sites), dtype=bool)
         return self.site_flux >= self.config.blockage.open_fraction
 
-    def plug_centre(self, k: int) -> np.ndarray:
-        """The centroid of plug k's particles (minimum image in y), or, when that falls in a
-        wall, the particle of the plug nearest to it (a source must sit in the fluid)."""
-        points = self.blockage_positions()[self.plug_of == k]
+    def plug_centre(self, k: int) -> np.ndarray | None:
+        """The centroid of plug k's particles in the bed (minimum image in y), or, when that
+        falls in a wall, the particle of the plug nearest to it (a source must sit in the
+        fluid); None when all of them have left through the outflow."""
+        points = self.blockage_positions()[self.plug_of[self.alive] == k]
+        if len(points) == 0:
+            return None
         height = self.geometry.height_um
         dy = points[:, 1] - points[0, 1]
         dy -= height * np.round(dy / height)
@@ -212,6 +295,8 @@ class _Arrangement:
         moved = False
         for k in np.flatnonzero(self.active):
             centre = self.plug_centre(int(k))
+            if centre is None:
+                continue  # the plug has left the bed; its source stays where it was last
             dy = centre[1] - self.sources[k, 1]
             dy -= self.geometry.height_um * round(dy / self.geometry.height_um)
             if np.hypot(centre[0] - self.sources[k, 0], dy) < self.config.source_update_um:
@@ -237,7 +322,7 @@ class _Arrangement:
         robots = self.robot_positions()
         distance = nearest_source_distance_um(robots, self.sources, self.geometry.height_um,
                                               self.active)
-        values = {"time_s": self.time_s, "blockage_um": self.blockage_positions(),
+        values = {"time_s": self.time_s, "blockage_um": self.blockage_positions_all(),
                   "robot_um": robots, "active": self.active.copy(),
                   "source_um": self.sources.copy(), "site_flux_ratio": self.site_flux.copy(),
                   "dynamics_leak_total": self.dynamics_leak,
@@ -254,11 +339,12 @@ class _Arrangement:
         every_record = int(round(config.record_every_s / config.decision_interval_s))
         settle = int(round(config.settle_s / config.decision_interval_s))
         for decision in range(settle):  # plugs settle, robots idle
-            self.engine.advance(None, self.steps_per_decision)
+            self.advance(None, self.steps_per_decision)
             self.time_s += config.decision_interval_s
-            if (decision + 1) % every_flow == 0:
+            removed = self.remove_exited()
+            if (decision + 1) % every_flow == 0 or removed:
                 self.update_flow()
-        self.blockage_settled = self.blockage_positions()
+        self.blockage_settled = self.blockage_positions_all()
         self.record()
         previous = self.sense()
         decisions = int(round(config.max_duration_s / config.decision_interval_s))
@@ -268,9 +354,10 @@ class _Arrangement:
             current = self.sense()
             observation = (config.observation_weight * (current - previous))[None, :, None]
             previous = current
-            self.engine.advance(policy(observation), self.steps_per_decision)
+            self.advance(policy(observation), self.steps_per_decision)
             self.time_s += config.decision_interval_s
-            if decision % every_flow == 0:
+            removed = self.remove_exited()
+            if decision % every_flow == 0 or removed:
                 self.update_flow()
                 if self.move_sources():
                     self.engine.set_concentration(self.concentration())
@@ -291,16 +378,27 @@ class _Arrangement:
             if not self.active.any():
                 break  # all cleared: the robots are switched off
         bar.close()
+        self.robots_off_s = self.time_s
+        for decision in range(1, int(round(config.washout_s / config.decision_interval_s)) + 1):
+            self.advance(None, self.steps_per_decision)  # robots idle
+            self.time_s += config.decision_interval_s
+            removed = self.remove_exited()
+            if decision % every_flow == 0 or removed:
+                self.update_flow()
+            if decision % every_record == 0:
+                self.record()
 
     def result(self) -> dict[str, Any]:
         a = self.config.blockage.radius_um
         ranges = self.leak.branch_ranges_um
         empty = (np.zeros((0, 2)), np.zeros(0))
         final = self.blockage_positions()
+        settled = self.blockage_settled[np.isfinite(self.blockage_settled[:, 0])]
         free, blocked, restored = self.leak.leak([
-            empty, (self.blockage_settled, np.full(len(final), a)),
-            (final, np.full(len(final), a))])
-        self.blockage_final = final
+            empty, (settled, np.full(len(settled), a)), (final, np.full(len(final), a))])
+        self.blockage_final = self.blockage_positions_all()
+        counters = {k: int(v.sum()) for k, v in self.engine.counters.items()}
+        exits = [None if np.isnan(t) else float(t) for t in self.exit_time_s]
         return {
             "free_leak": _leak_record(free, ranges), "blocked_leak": _leak_record(blocked, ranges),
             "restored_leak": _leak_record(restored, ranges),
@@ -313,15 +411,28 @@ class _Arrangement:
             "sources_final_um": self.sources.tolist(),
             "source_moves": self.source_moves,
             "sources_follow_plugs": self.config.sources_follow_plugs,
-            "blockage_particles": int(len(final)),
+            "blockage_particles": int(len(self.alive)),
             "particles_per_plug": np.bincount(self.plug_of).tolist(),
-            "robots_switched_off_s": self.time_s if not self.active.any() else None,
-            "duration_s": self.time_s,
+            "outflow_removal": self.config.outflow_removal,
+            "blockage_removed_at_outflow": int((~self.alive).sum()),
+            "blockage_removed_per_plug": np.bincount(self.plug_of[~self.alive],
+                                                     minlength=len(self.sites)).tolist(),
+            "blockage_exit_times_s": exits,
+            "dt_s": self.system.dt_s,
+            "particle_steps": int(self.particle_steps),
+            "caps_per_particle_step": counters["displacement_caps"] / max(self.particle_steps,
+                                                                          1),
+            "robots_switched_off_s": self.robots_off_s if not self.active.any() else None,
+            "duration_s": self.robots_off_s,
+            "washout_s": self.config.washout_s,
+            "sites_clear_after_washout": (cleared_sites(
+                final, self.sites, self.config.blockage.clearance_radius_um,
+                self.geometry.height_um) & self.site_open()).tolist(),
             "settle_s": self.config.settle_s,
             "flow_mode": self.config.flow_mode,
             "flow_re_solves": 0 if self.obstacles is None else self.obstacles.solves,
             "leak_settings": self.leak.describe(),
-            "counters": {k: int(v.sum()) for k, v in self.engine.counters.items()},
+            "counters": counters,
         }
 
 
@@ -329,10 +440,12 @@ def write_arrangement(path: Path, state: _Arrangement, summary: dict[str, Any],
                       config: UnblockingConfig) -> None:
     """``<arrangement>.h5``: ``mask`` (uint8), ``flow_speed`` (free flow, normalised),
     ``blockage_initial_um`` [n, 2] (as packed), ``blockage_settled_um``, ``robot_initial_um``
-    [m, 2], ``blockage_final_um``, the recorded series (``time_s``, ``blockage_um`` [T, n, 2],
-    ``robot_um`` [T, m, 2], ``active`` [T, K], ``source_um`` [T, K, 2], ``site_flux_ratio``
-    [T, K] (the flow part of the clearance rule), ``dynamics_leak_total``,
-    ``mean_robot_distance_um``); attrs ``dx_um``, ``sources_um`` and the provenance."""
+    [m, 2], ``blockage_final_um``, ``blockage_exit_time_s`` [n] (NaN: still in the bed; the
+    position arrays hold NaN for particles removed at the outflow), the recorded series
+    (``time_s``, ``blockage_um`` [T, n, 2], ``robot_um`` [T, m, 2], ``active`` [T, K],
+    ``source_um`` [T, K, 2], ``site_flux_ratio`` [T, K] (the flow part of the clearance
+    rule), ``dynamics_leak_total``, ``mean_robot_distance_um``); attrs ``dx_um``,
+    ``sources_um`` and the provenance."""
     records = state.records
     with atomic_h5(path, {"unblocking": to_dict(config), "result": summary},
                    seed=config.seed) as handle:
@@ -345,6 +458,7 @@ def write_arrangement(path: Path, state: _Arrangement, summary: dict[str, Any],
         handle.create_dataset("robot_initial_um", data=state.robot_initial)
         handle.create_dataset("blockage_final_um", data=state.blockage_final)
         handle.create_dataset("plug_index", data=state.plug_of.astype(np.int32))
+        handle.create_dataset("blockage_exit_time_s", data=state.exit_time_s)
         handle.create_dataset("time_s", data=np.asarray(records["time_s"]))
         for key in ("blockage_um", "robot_um"):
             handle.create_dataset(key, data=np.stack(records[key]).astype(np.float32),
@@ -372,7 +486,7 @@ def run_unblocking(config: UnblockingConfig, out: str | Path, progress: bool = T
         h5_path, json_path = out / f"{arrangement}.h5", out / f"{arrangement}.json"
         if h5_path.exists() and json_path.exists():
             previous = json.loads(json_path.read_text())
-            if previous.get("config") == json.loads(json.dumps(to_dict(config))):
+            if _same_run(previous.get("config"), config):
                 arrangements[arrangement] = previous["result"]
                 continue
         state = _Arrangement(config, arrangement, device)
@@ -386,6 +500,17 @@ def run_unblocking(config: UnblockingConfig, out: str | Path, progress: bool = T
                       "code_version": code_version(), "seed": config.seed, "policy": name,
                       "flow_mode": config.flow_mode, "acceptance": _acceptance(arrangements)})
     return path
+
+
+def _same_run(previous: dict[str, Any] | None, config: UnblockingConfig) -> bool:
+    """True when an arrangement written with config ``previous`` is this config's result: the
+    same settings apart from the list of arrangements (one arrangement does not depend on the
+    others, so arrangements run in separate processes into one folder are collected)."""
+    if previous is None:
+        return False
+    current = json.loads(json.dumps(to_dict(config)))
+    return ({k: v for k, v in previous.items() if k != "arrangements"}
+            == {k: v for k, v in current.items() if k != "arrangements"})
 
 
 def _acceptance(arrangements: dict[str, Any]) -> dict[str, Any]:

@@ -8,7 +8,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from taichi_capillary.applications.blockages import ARRANGEMENTS, BlockageConfig
+from taichi_capillary.applications.blockages import (
+    ARRANGEMENTS,
+    OBSTACLE_VELOCITIES,
+    BlockageConfig,
+)
 from taichi_capillary.applications.leak import LeakConfig
 from taichi_capillary.config import ConfigError, from_mapping, merge_nested, require
 from taichi_capillary.flow import DEFAULT_DEPTH_UM
@@ -63,7 +67,13 @@ class UnblockingConfig:
     """A re-solve is skipped unless some blockage particle has moved at least this far since
     the last one (the rasterised obstacles then change by about a cell at most)."""
     shell_um: float = 1.2
-    """Fluid shell whose mean velocity a group of blockage cells takes (``obstacle_flow``)."""
+    """Fluid shell whose mean velocity a blockage particle (or group) takes."""
+    obstacle_velocity: str = "particle"
+    """How the blockage particles feel the re-solved flow: "particle" (each the mean of the
+    fluid within shell_um of its own disc, ``blockages.particle_shell_flow``: the drag acts on
+    the particles next to the fluid, so a plug reaching into a stream is pulled there) or
+    "group" (every connected group of blockage cells the mean of its shell,
+    ``blockages.obstacle_flow``: the plug dragged as one rigid body)."""
     dynamics_flux_tolerance: float = 1e-3
     """Relative cut-flux tolerance of the re-solves that drive the particles (the leak
     measurements use ``leak.flux_tolerance``)."""
@@ -71,10 +81,28 @@ class UnblockingConfig:
     """Time the plugs settle (robots idle) before the blocked leak is measured."""
     max_duration_s: float = 900.0
     """Longest time the robots act; not all sites cleared by then: cleared = false."""
+    washout_s: float = 30.0
+    """Time the particles go on in the flow after the robots are switched off (all sites
+    cleared, or max_duration_s reached) before the restored leak is measured: the state the
+    network is left in (debris that the stream carries out is removed at the outflow)."""
     record_every_s: float = 1.0
     """Interval of the recorded particle positions and active sources."""
     decision_interval_s: float = 0.1
     """Time between the robots' decisions."""
+    dt_s: float = 0.0005
+    """Euler-Maruyama time step of the particles (``SystemConfig.dt_s``). 0.5 ms, not the
+    engine's 2 ms: the 76.94 kT bonds of a plug are too stiff for 2 ms, where the engine's
+    displacement cap binds on 3-4 % of the particle-steps of a free plug and ~10 % of a plug
+    pressed by robots (the step is then not the model's); at 1 ms 0.3 % of a pressed plug's
+    steps are capped, at 0.5 ms and below none, and the bonded-neighbour distance of the
+    pressed plug agrees with 0.25 ms (``applications.pressed_plug``,
+    ``benchmarks/unblocking_timestep.py``)."""
+    outflow_removal: bool = True
+    """Blockage particles that leave the bed through its outflow (crossing the bottom y seam
+    downwards, with the flow) are removed from the system, the dynamics and the leak mask,
+    and their exit times recorded: the bed is one cell of a longer network, and a fragment
+    carried out goes on downstream to the venules (False: the y seam stays periodic for
+    them too, and debris re-enters through the feeder)."""
     observation_weight: float = 100.0
     """w in the observation o = w [f(r_t) - f(r_t-dt)]."""
     seed: int = 0
@@ -90,7 +118,7 @@ class UnblockingConfig:
     upscale: int = 4
     """Fine-grid factor of the chemical field."""
     system: dict[str, Any] = field(default_factory=dict)
-    """Extra ``SystemConfig`` options of the particle engine (e.g. rbc_count, dt_s)."""
+    """Extra ``SystemConfig`` options of the particle engine (e.g. rbc_count)."""
     leak: LeakConfig = field(default_factory=LeakConfig)
     """Where and how the leak rates are measured."""
 
@@ -108,6 +136,9 @@ class UnblockingConfig:
         require(self.flow_mode in FLOW_MODES,
                 f"flow_mode must be one of {FLOW_MODES}, got {self.flow_mode!r}")
         require(self.shell_um > 0, "shell_um must be positive")
+        require(self.obstacle_velocity in OBSTACLE_VELOCITIES,
+                f"obstacle_velocity must be one of {OBSTACLE_VELOCITIES}, got "
+                f"{self.obstacle_velocity!r}")
         require(self.flow_update_min_move_um >= 0, "flow_update_min_move_um must be >= 0")
         require(self.source_update_um > 0, "source_update_um must be positive")
         require(0 <= self.robot_start_y_min_fraction < 1,
@@ -117,10 +148,20 @@ class UnblockingConfig:
                 "settle_s must be >= 0 and max_duration_s positive")
         require(self.precision in ("f32", "f64"), "precision must be 'f32' or 'f64'")
         require(self.upscale >= 1, "upscale must be a positive integer")
+        require(self.dt_s > 0, f"dt_s must be positive, got {self.dt_s}")
+        steps = self.decision_interval_s / self.dt_s
+        require(abs(steps - round(steps)) < 1e-6 and round(steps) >= 1,
+                f"decision_interval_s ({self.decision_interval_s}) must be a whole number of "
+                f"time steps dt_s ({self.dt_s})")
+        require("dt_s" not in self.system and "n_blockages" not in self.system,
+                "set the time step with the dt_s key, not system.dt_s (the blockage count "
+                "comes from the plugs)")
         require(self.policy == HEURISTIC_POLICY or str(self.policy).endswith(".pt"),
                 f"policy must be {HEURISTIC_POLICY!r} or the path of a member checkpoint "
                 f"(.pt), got {self.policy!r}")
-        for name in ("flow_update_s", "record_every_s", "settle_s", "max_duration_s"):
+        require(self.washout_s >= 0, "washout_s must be >= 0")
+        for name in ("flow_update_s", "record_every_s", "settle_s", "max_duration_s",
+                     "washout_s"):
             ratio = getattr(self, name) / self.decision_interval_s
             require(abs(ratio - round(ratio)) < 1e-6,
                     f"{name} ({getattr(self, name)}) must be a whole number of decision "
@@ -137,6 +178,7 @@ class UnblockingConfig:
 
 PRESETS = {
     "tiny": {"plugs_per_arrangement": 1, "n_robots": 4, "settle_s": 0.2, "max_duration_s": 0.4,
+             "washout_s": 0.2,
              "flow_update_s": 0.2, "record_every_s": 0.2, "system": {"rbc_count": 0},
              "leak": {"flux_tolerance": 1e-3, "extrapolation_depth": 8}},
     "quick": {"max_duration_s": 300.0, "flow_update_s": 3.0,
