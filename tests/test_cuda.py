@@ -1,5 +1,9 @@
-"""The CUDA paths: the particle engine against the NumPy reference on the GPU (one thread block
-of 32 envs, one loop iteration per env), and a two-episode training on CUDA.
+"""The CUDA paths: the particle engine against the NumPy reference on the GPU, and a two-episode
+training on CUDA. Both build engines with the default ``layout="auto"``, which on CUDA is the
+particle-parallel layout (``particles/parallel.py``: one thread per particle,
+``STEPS_PER_LAUNCH_CUDA`` steps per launch); the placement at a reset keeps the env loop (one
+thread block of 32 envs, one loop iteration per env). The environment layout on CUDA is checked
+against the CPU in tests/test_particles_layout.py.
 
 Marked ``cuda``: skipped without a CUDA GPU (tests/conftest.py). Each check runs in a
 subprocess that initialises Taichi on CUDA, so the CPU session of the other tests is left alone;

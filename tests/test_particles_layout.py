@@ -15,7 +15,8 @@ two kernels (the environment layout's sampling loop is vectorised), so the bilin
 differs in the last float32 bit: the in-process check bounds positions at 1e-6 µm (measured
 after 300 steps on the default bed with this file's frequent push-backs: 1.2e-7 µm; 2e-8 µm
 with the default push-back threshold) and requires orientations, images and counters to be
-equal. The particle layout itself is bit-identical with one and two threads.
+equal; so does the particle layout with CUDA's unroll (steps per launch). The particle layout
+itself is bit-identical with one and two threads.
 """
 
 from __future__ import annotations
@@ -33,7 +34,11 @@ import torch
 
 from taichi_capillary.geometry import Geometry
 from taichi_capillary.particles import ParticleEngine, SystemConfig
-from taichi_capillary.particles.parallel import resolve_layout
+from taichi_capillary.particles.parallel import (
+    STEPS_PER_LAUNCH_CUDA,
+    default_steps_per_launch,
+    resolve_layout,
+)
 
 CALLS = (1, 7, 30, 13, 50, 99, 100)
 """Steps per ``advance`` call: 300 in all."""
@@ -101,12 +106,16 @@ def make_engine(name: str, layout: str, bed: dict | None = None, device: str = "
 
 
 def run(name: str, layout: str, bed: dict | None = None, switch_after: int | None = None,
-        calls: tuple[int, ...] = CALLS, device: str = "cpu") -> dict[str, np.ndarray]:
+        calls: tuple[int, ...] = CALLS, device: str = "cpu",
+        steps_per_launch: int | None = None) -> dict[str, np.ndarray]:
     """The state after each call of ``calls`` (arrays stacked over the calls). With
     ``switch_after`` k, the first k calls run under ``layout`` and the rest under the other
     layout, the state carried over by ``state_dict``. Before the sixth call the caches are
-    invalidated (``positions_changed``)."""
+    invalidated (``positions_changed``). ``steps_per_launch``: the particle layout's unroll
+    instead of the arch's default."""
     engine = make_engine(name, layout, bed, device)
+    if steps_per_launch is not None:
+        engine._parallel.steps_per_launch = steps_per_launch
     sensing = scenario(name, bed)[2] is not None
     generator = torch.Generator().manual_seed(0)
     records: dict[str, list[np.ndarray]] = {key: [] for key in STATE + ("sensed",)}
@@ -182,9 +191,8 @@ def bed_runs(default_flow):
     return {layout: run("bed", layout, bed) for layout in ("environment", "particle")}
 
 
-def test_particle_layout_follows_the_environment_layout_on_the_default_bed(bed_runs):
-    env, particle = bed_runs["environment"], bed_runs["particle"]
-    _check_exercised(env)
+def _assert_follows(particle: dict[str, np.ndarray], env: dict[str, np.ndarray]) -> None:
+    """Fast math: positions within 1e-6 µm, the discrete state equal."""
     np.testing.assert_allclose(particle["position_um"], env["position_um"], rtol=0, atol=1e-6)
     np.testing.assert_allclose(particle["y_unwrapped_um"], env["y_unwrapped_um"], rtol=0,
                                atol=1e-6)
@@ -192,6 +200,21 @@ def test_particle_layout_follows_the_environment_layout_on_the_default_bed(bed_r
     for key in ("orientation_rad", "image", "step", "_counters", "_neighbour_count",
                 "_cache_valid"):
         np.testing.assert_array_equal(particle[key], env[key], key)
+
+
+def test_particle_layout_follows_the_environment_layout_on_the_default_bed(bed_runs):
+    _check_exercised(bed_runs["environment"])
+    _assert_follows(bed_runs["particle"], bed_runs["environment"])
+
+
+def test_cuda_unroll_follows_the_environment_layout_on_the_cpu(bed_runs, default_flow):
+    """The particle layout with CUDA's steps per launch (``STEPS_PER_LAUNCH_CUDA``; the calls
+    of 1, 7, 13, 30, 50 and 99 steps end in launches that run fewer than the unrolled steps), on
+    the CPU backend."""
+    assert STEPS_PER_LAUNCH_CUDA != default_steps_per_launch("cpu")
+    unrolled = run("bed", "particle", _bed_arrays(default_flow),
+                   steps_per_launch=STEPS_PER_LAUNCH_CUDA)
+    _assert_follows(unrolled, bed_runs["environment"])
 
 
 _SCRIPT = textwrap.dedent("""

@@ -1,8 +1,11 @@
 """Batched Brownian dynamics of microrobots and red blood cells (SPEC section 5).
 
 ``config`` (SystemConfig, ParticleConfig), ``rng`` (Philox counter RNG), ``walls`` (signed
-distance, normal, grid lookups), ``forces`` (WCA), ``kernels`` (Taichi loops), ``reference``
-(NumPy twin of one step) and ``engine`` (``ParticleEngine``). Importing does not initialise Taichi.
+distance, normal, grid lookups), ``forces`` (WCA, LJ bonds), ``neighbours`` (Verlet lists and the
+pair-force gather of one particle), ``kernels`` (the environment layout's loops), ``parallel``
+(the particle layout for GPUs), ``placement`` (random initial placement), ``arrays`` (ndarray
+type aliases), ``inputs`` (flow/field/wall grids), ``reference`` (NumPy twin of one step) and
+``engine`` (``ParticleEngine``). Importing does not initialise Taichi.
 """
 
 from taichi_capillary.particles.config import ParticleConfig, SystemConfig

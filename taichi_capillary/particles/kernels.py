@@ -10,20 +10,18 @@ environment spans 512 loop iterations (``runtime.env_loop_spread``), one task of
 pool, or all environments would run on one thread.
 
 Per step and environment, four short loops: (1) WCA pair forces gathered from a Verlet list
-(all j != i within cutoff + skin, ascending j, so the summation order is the same whatever
-the skin or the list's age; with Taichi's default fast math the compiler may still contract
-the sum differently for lists of different lengths, so runs with another skin or capacity
-agree to ~1e-7 µm, and bit for bit with ``fast_math=False``: tests/test_particles_neighbours.py);
-(2) the update: pair + cached wall force, swim force /
+(``neighbours``: all j != i within cutoff + skin, ascending j, so the summation order is the
+same whatever the skin or the list's age); (2) the update: pair + cached wall force, swim force /
 turning from the action, displacement cap, flow advection, the Philox noise drawn inline
 (``particle_noise``), periodic wrap with an image counter for the unwrapped y; (3) the grid
 lookup (signed distance, flow) at the new positions into a thread-local buffer, a short loop of
 independent loads that the CPU overlaps across particles; (4) for the particles within reach of
-a wall the fused lookup (distance, normal, flow, wall force) and the push-back when needed, the
-results cached for the next step. Short loops over thread-local buffers let the CPU overlap
-independent particles; one long loop body was latency-bound (1.8x slower). Splitting the grid
-reads out of the last loop and drawing the noise inline instead of through a buffer measured
-1.16-1.18x (benchmarks/particles.py --baseline).
+a wall the fused lookup (distance, normal, flow, wall force) and the push-back when needed
+(``look_up_and_push_back``), the results cached for the next step. Short loops over
+thread-local buffers let the CPU overlap independent particles; one long loop body was
+latency-bound (1.8x slower). Splitting the grid reads out of the last loop and drawing the noise
+inline instead of through a buffer measured 1.16-1.18x (benchmarks/particles.py --baseline).
+Placement at a reset is ``placement.place_kernel``.
 
 All state arrays are ``[env, particle, ...]`` torch tensors passed as ndarrays (zero copy).
 Positions and orientations are float64 (a float32 coordinate near 100 µm rounds every 0.6 nm
@@ -32,24 +30,39 @@ Particle parameters ``[E, N, 4]``: (radius µm, D_t dt in µm^2/kT (displacement
 sqrt(2 D_t dt) µm, sqrt(2 D_r dt) rad). Environment parameters ``[E, 4]``: (swim step v dt µm,
 turn step omega dt rad, flow step flow_scale v dt µm, unused). Counters ``[E, 4]`` int64:
 (displacement caps, wall push-backs, neighbour-list builds, neighbour-list overflows).
+
+The per-particle @ti.funcs here and in ``neighbours`` (noise, update, pair-force gather, list
+reach test, wall lookup and push-back) are shared with the particle-parallel layout
+(``parallel``), which runs them one thread per particle; sharing them left this layout's
+results bit-identical and its speed unchanged (measured against the copies they replaced).
 """
 
 
 import taichi as ti
 
-from taichi_capillary.grid import minimum_image_within
-from taichi_capillary.particles.forces import (
-    SIGMA_OVER_CUTOFF,
-    bond_force,
-    pair_force,
-    wall_force_magnitude,
+from taichi_capillary.particles.arrays import (
+    F32_2,
+    F32_3,
+    F64_2,
+    F64_3,
+    I32_1,
+    I32_2,
+    I32_3,
+    I64_1,
+    I64_2,
 )
+from taichi_capillary.particles.forces import wall_force_magnitude
+from taichi_capillary.particles.neighbours import (
+    accumulate_pair_forces,
+    build_neighbour_list,
+    displacement_sq,
+    max_displacement_sq,
+)
+from taichi_capillary.particles.placement import place_kernel  # noqa: F401  (engine.py)
 from taichi_capillary.particles.rng import (
-    STREAM_PLACEMENT,
     normal_pair,
     philox4x32,
     split_u64,
-    uniform_open,
 )
 from taichi_capillary.particles.walls import (
     FAR_FROM_WALL_UM,
@@ -64,18 +77,6 @@ COUNTER_LIST_BUILDS = 2
 COUNTER_LIST_OVERFLOWS = 3
 N_COUNTERS = 4
 
-_TWO_PI = 6.283185307179586
-
-F32_3 = ti.types.ndarray(dtype=ti.f32, ndim=3)
-F32_2 = ti.types.ndarray(dtype=ti.f32, ndim=2)
-F32_1 = ti.types.ndarray(dtype=ti.f32, ndim=1)
-I32_3 = ti.types.ndarray(dtype=ti.i32, ndim=3)
-I32_2 = ti.types.ndarray(dtype=ti.i32, ndim=2)
-I32_1 = ti.types.ndarray(dtype=ti.i32, ndim=1)
-I64_2 = ti.types.ndarray(dtype=ti.i64, ndim=2)
-I64_1 = ti.types.ndarray(dtype=ti.i64, ndim=1)
-F64_2 = ti.types.ndarray(dtype=ti.f64, ndim=2)
-F64_3 = ti.types.ndarray(dtype=ti.f64, ndim=3)
 
 
 @ti.func
@@ -92,116 +93,6 @@ def wrap(value, period):
         if wrapped >= period:  # a tiny negative value rounds up to the period itself
             wrapped = 0.0
     return wrapped, shift
-
-
-@ti.func
-def build_neighbour_list(e, position: F64_3, params: F32_3, neighbours: I32_3,
-                         neighbour_count: I32_2, reference: F64_3, skin, width, height,
-                         periodic_x, counts: ti.template(), bonds: ti.template(), first_bonded,
-                         bond_cutoff_sigma):
-    """Verlet list of environment ``e``: for each i, every j != i within a_i + a_j + skin (two
-    blockages: their bond cutoff + skin), in ascending j.
-
-    Each pair is tested once (j > i) and entered in both lists; with i ascending outside and j
-    ascending inside, every list comes out sorted. ``counts`` is a thread-local buffer of at
-    least N entries. Returns the number of particles whose list overflowed (their count exceeds
-    the capacity; the pair loop then scans all j for them).
-    """
-    n = position.shape[1]
-    capacity = neighbours.shape[2]
-    for i in range(n):
-        counts[i] = 0
-    for i in range(n):
-        xi = position[e, i, 0]
-        yi = position[e, i, 1]
-        ai = params[e, i, 0] + skin
-        for j in range(i + 1, n):
-            dx = minimum_image_within(position[e, j, 0] - xi, width, periodic_x)
-            dy = minimum_image_within(position[e, j, 1] - yi, height, 1)
-            reach = ai + params[e, j, 0]
-            if ti.static(bonds):
-                if i >= first_bonded:  # and j > i: a blockage pair
-                    reach = (bond_cutoff_sigma * SIGMA_OVER_CUTOFF
-                             * (params[e, i, 0] + params[e, j, 0]) + skin)
-            if dx * dx + dy * dy < reach * reach:
-                slot_i = counts[i]
-                slot_j = counts[j]
-                if slot_i < capacity:
-                    neighbours[e, i, slot_i] = j
-                if slot_j < capacity:
-                    neighbours[e, j, slot_j] = i
-                counts[i] = slot_i + 1
-                counts[j] = slot_j + 1
-    overflows = 0
-    for i in range(n):
-        neighbour_count[e, i] = counts[i]
-        if counts[i] > capacity:
-            overflows += 1
-        reference[e, i, 0] = position[e, i, 0]
-        reference[e, i, 1] = position[e, i, 1]
-    return overflows
-
-
-@ti.func
-def max_displacement_sq(e, position: F64_3, reference: F64_3, width, height, periodic_x):
-    """Largest squared displacement of a particle of env ``e`` since the last list build."""
-    largest = ti.cast(0.0, ti.f64)
-    for i in range(position.shape[1]):
-        dx = minimum_image_within(position[e, i, 0] - reference[e, i, 0], width, periodic_x)
-        dy = minimum_image_within(position[e, i, 1] - reference[e, i, 1], height, 1)
-        largest = ti.max(largest, dx * dx + dy * dy)
-    return largest
-
-
-@ti.func
-def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
-                           neighbour_count: I32_2, force: ti.template(), width, height,
-                           periodic_x, epsilon, extrapolation, bonds: ti.template(),
-                           first_bonded, bond_cutoff_sigma, bond_epsilon):
-    """WCA pair forces of env ``e`` into the local buffer ``force`` (x, y per particle),
-    gathered per particle in ascending j; with ``bonds`` (compile-time), pairs of particles
-    >= ``first_bonded`` (the blockages) take the Lennard-Jones bond instead.
-
-    Pure gather (no scatter): the sum for i visits its in-range partners in ascending index
-    order whatever the list holds beyond them, so the result does not depend on when the list
-    was built. Each particle's force is stored once (the kernels avoid interleaving stores with
-    loads, which would make every later array access reload its address).
-    """
-    n = position.shape[1]
-    capacity = neighbours.shape[2]
-    for i in range(n):
-        xi = position[e, i, 0]
-        yi = position[e, i, 1]
-        ai = params[e, i, 0]
-        fxi = 0.0
-        fyi = 0.0
-        count = neighbour_count[e, i]
-        scan_all = count > capacity
-        stop = ti.select(scan_all, n, count)
-        for k in range(stop):
-            j = k
-            if not scan_all:
-                j = neighbours[e, i, k]
-            dx = ti.cast(minimum_image_within(position[e, j, 0] - xi, width, periodic_x), ti.f32)
-            dy = ti.cast(minimum_image_within(position[e, j, 1] - yi, height, 1), ti.f32)
-            cutoff = ai + params[e, j, 0]
-            if ti.static(bonds):
-                if i >= first_bonded and j >= first_bonded:
-                    if j != i:
-                        fx, fy = bond_force(dx, dy, cutoff, bond_cutoff_sigma, bond_epsilon,
-                                            extrapolation)
-                        fxi += fx
-                        fyi += fy
-                elif j != i and dx * dx + dy * dy < cutoff * cutoff:
-                    fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
-                    fxi += fx
-                    fyi += fy
-            elif j != i and dx * dx + dy * dy < cutoff * cutoff:
-                fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
-                fxi += fx
-                fyi += fy
-        force[2 * i] = fxi
-        force[2 * i + 1] = fyi
 
 
 @ti.func
@@ -224,6 +115,38 @@ def wall_and_flow_at(x, y, radius, grid: F32_3, normal: F32_3, inv_dx, periodic_
         fx = push * nx
         fy = push * ny
     return d, nx, ny, fx, fy, ux, uy
+
+
+@ti.func
+def look_up_and_push_back(x, y, radius, d, ux, uy, grid: F32_3, normal: F32_3, inv_dx, height,
+                          periodic_x, has_walls, epsilon, extrapolation, pushback_fraction):
+    """A particle of ``radius`` just moved to (x, y), where the packed grid gave distance d and
+    flow (u_x, u_y): within reach of a wall (d < radius) the full lookup, and below the
+    push-back threshold (d < ``pushback_fraction`` radius) the fallback, the centre moved back
+    out along the normal (y wrapped) and looked up again. Returns ``(x, y, crossed, pushed,
+    f_x, f_y, u_x, u_y)``: the position, its image shift in y, 1 when pushed back, and the wall
+    force and flow there (cached for the next step). No memory access beyond the grids; both
+    layouts run it per particle after the update."""
+    nx = 0.0
+    ny = 0.0
+    fx = 0.0
+    fy = 0.0
+    crossed = 0
+    pushed = 0
+    if has_walls != 0 and d < radius:  # within reach of the wall: the full lookup
+        d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(x, y, radius, grid, normal, inv_dx,
+                                                     periodic_x, has_walls, epsilon,
+                                                     extrapolation)
+    if has_walls != 0 and d < pushback_fraction * radius:
+        out = pushback_fraction * radius - d
+        x += out * nx
+        y += out * ny
+        y, crossed = wrap(y, height)
+        d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(x, y, radius, grid, normal, inv_dx,
+                                                     periodic_x, has_walls, epsilon,
+                                                     extrapolation)
+        pushed = 1
+    return x, y, crossed, pushed, fx, fy, ux, uy
 
 
 @ti.func
@@ -391,38 +314,21 @@ def advance_environment(
             x = position[e, i, 0]
             y = position[e, i, 1]
             if has_grid != 0:
-                radius = params[e, i, 0]
-                d = sampled[3 * i]
-                nx = 0.0
-                ny = 0.0
-                fx = 0.0
-                fy = 0.0
-                ux = sampled[3 * i + 1]
-                uy = sampled[3 * i + 2]
-                if has_walls != 0 and d < radius:  # within reach of the wall: the full lookup
-                    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                        x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                        extrapolation)
-                if has_walls != 0 and d < pushback_fraction * radius:
-                    # fallback: move the centre back out along the normal, and count it
-                    out = pushback_fraction * radius - d
-                    x += out * nx
-                    y += out * ny
-                    y, crossed = wrap(y, height)
+                x, y, crossed, pushed, fx, fy, ux, uy = look_up_and_push_back(
+                    x, y, params[e, i, 0], sampled[3 * i], sampled[3 * i + 1],
+                    sampled[3 * i + 2], grid, normal, inv_dx, height, periodic_x, has_walls,
+                    epsilon, extrapolation, pushback_fraction)
+                if pushed != 0:  # the fallback moved the centre: store it, and count it
                     image[e, i] += crossed
                     position[e, i, 0] = x
                     position[e, i, 1] = y
-                    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                        x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                        extrapolation)
                     pushbacks += 1
                 cached[4 * i] = fx
                 cached[4 * i + 1] = fy
                 cached[4 * i + 2] = ux
                 cached[4 * i + 3] = uy
-            dx = minimum_image_within(x - reference[e, i, 0], width, periodic_x)
-            dy = minimum_image_within(y - reference[e, i, 1], height, 1)
-            largest = ti.max(largest, dx * dx + dy * dy)
+            largest = ti.max(largest, displacement_sq(e, i, x, y, reference, width, height,
+                                                      periodic_x))
         if 4.0 * largest > skin * skin:
             counters[e, 3] += build_neighbour_list(e, position, params, neighbours,
                                                    neighbour_count, reference, skin, width,
@@ -489,99 +395,6 @@ def advance_kernel(
                 periodic_x, has_walls, has_grid, epsilon, extrapolation, cap_fraction,
                 pushback_fraction, skin, rotate_passive, capacity, bonds, first_bonded,
                 bond_cutoff_sigma, bond_epsilon, sense, field, field_inv_dx, sensed)
-
-
-@ti.func
-def overlaps_any(position: F64_3, params: F32_3, e, first, last, x, y, radius, width,
-                 height, periodic_x):
-    """1 when a disc of ``radius`` at (x, y) overlaps particle j of env e for some j in
-    [first, last) (minimum image), else 0."""
-    found = 0
-    for j in range(first, last):
-        dx = minimum_image_within(position[e, j, 0] - x, width, periodic_x)
-        dy = minimum_image_within(position[e, j, 1] - y, height, 1)
-        reach = radius + params[e, j, 0]
-        if dx * dx + dy * dy < reach * reach:
-            found = 1
-            break
-    return found
-
-
-@ti.kernel
-def place_kernel(
-    position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2, params: F32_3,
-    env_mask: I32_1, seed: I64_1, reset_count: I64_1, failures: I32_1, grid: F32_3,
-    neighbour_count: I32_2, cache_valid: I32_1, n_robots: ti.i32, width: ti.f64,
-    height: ti.f64, inv_dx: ti.f32,
-    periodic_x: ti.i32, has_walls: ti.i32, robot_y_min: ti.f64, robot_y_max: ti.f64,
-    max_attempts: ti.i32, block: ti.template(), spread: ti.template(), first_fixed: ti.i32,
-):
-    """Overlap-free random placement (rejection sampling) of the selected environments.
-
-    A candidate is accepted when its centre is at least its radius from the wall and at least
-    a_i + a_j from every particle placed before it. Robots (particles < n_robots) are drawn in
-    y in [robot_y_min, robot_y_max]; RBCs anywhere. Orientations are uniform in [0, 2 pi).
-    The draws are Philox words keyed by (seed, placement stream) with counter
-    (attempt, reset count, particle, 0): an env's start depends on its seed, not its index.
-    ``failures[e]`` counts particles that found no spot. ``block``, ``spread``: as in
-    ``advance_kernel``. Particles ``>= first_fixed`` (n: none) keep the positions the caller
-    wrote (the blockages' fixed start) and the others are placed clear of them too.
-    """
-    ti.loop_config(block_dim=block, block_dim_adaptive=False)
-    for task in range(position.shape[0] * spread):
-        e = task // spread
-        if task % spread == 0 and env_mask[e] != 0:
-            n = position.shape[1]
-            key0, key1 = split_u64(seed[e])
-            key1 = key1 ^ ti.u32(STREAM_PLACEMENT)
-            episode, _ = split_u64(reset_count[e])
-            missing = 0
-            for i in range(first_fixed):
-                radius = params[e, i, 0]
-                y_low = ti.cast(0.0, ti.f64)
-                y_span = height
-                if i < n_robots:
-                    y_low = robot_y_min
-                    y_span = robot_y_max - robot_y_min
-                placed = 0
-                attempt = 0
-                while placed == 0 and attempt < max_attempts:
-                    w0, w1, w2, w3 = philox4x32(attempt, episode, i, 0, key0, key1)
-                    x = width * ti.cast(uniform_open(w0), ti.f64)
-                    y = y_low + y_span * ti.cast(uniform_open(w1), ti.f64)
-                    if y >= height:
-                        y -= height
-                    ok = 1
-                    if has_walls != 0:
-                        d, ux, uy = sample_packed(grid, ti.cast(x, ti.f32), ti.cast(y, ti.f32),
-                                                  inv_dx, periodic_x)
-                        if d < radius:
-                            ok = 0
-                    if ok != 0:
-                        ok = 1 - overlaps_any(position, params, e, 0, i, x, y, radius, width,
-                                              height, periodic_x)
-                    if ok != 0:
-                        ok = 1 - overlaps_any(position, params, e, first_fixed, n, x, y, radius,
-                                              width, height, periodic_x)
-                    if ok != 0:
-                        position[e, i, 0] = x
-                        position[e, i, 1] = y
-                        orientation[e, i] = _TWO_PI * ti.cast(uniform_open(w2), ti.f64)
-                        placed = 1
-                    attempt += 1
-                if placed == 0:
-                    missing += 1
-                    position[e, i, 0] = -1.0e6  # parked far outside: reported as a failure
-                    position[e, i, 1] = 0.0
-                image[e, i] = 0
-                y_unwrapped[e, i] = position[e, i, 1]
-            for i in range(first_fixed, n):
-                image[e, i] = 0
-                y_unwrapped[e, i] = position[e, i, 1]
-            failures[e] = missing
-            reset_count[e] += 1
-            neighbour_count[e, 0] = -1  # the Verlet list must be rebuilt
-            cache_valid[e] = 0  # and the wall / flow lookups refreshed
 
 
 @ti.kernel

@@ -7,16 +7,19 @@ which needs ~1e5 threads (64 training envs are 64 threads). Here the parallel lo
 top-level loops of a kernel one after the other, each a full barrier). Per step, thread (e, i):
 
 1. when its env's rebuild flag is up (raised by the previous step, or by the check at the start
-   of the call), rebuilds its own Verlet list (all j != i in ascending order, each pair tested by
-   the expression of ``kernels.build_neighbour_list``, which tests the pair (min, max) once, so
-   the list is the environment layout's) and its reference position;
-2. gathers its pair forces (the body of ``kernels.accumulate_pair_forces`` for one particle);
-3. the Euler-Maruyama update with its Philox noise (``kernels.particle_noise``), the periodic
-   wrap, the grid lookups at the new position (``sample_packed``, ``wall_and_flow_at`` near
-   walls, the push-back fallback) cached in ``lookup [E, N, 4]``, and its displacement since the
-   last build: past skin / 2 it raises the env's flag for the next step (4 max_i d_i^2 > skin^2
-   exactly when some 4 d_i^2 > skin^2, so the lists are rebuilt at the same steps as in the
-   environment layout).
+   of the call), rebuilds its own Verlet list and reference position
+   (``neighbours.build_own_list``: all j != i in ascending order, each pair tested by
+   ``neighbours.in_list_reach`` as the environment layout's builder tests it, so the list is
+   the environment layout's);
+2. gathers its pair forces (``neighbours.gather_pair_force``, which the environment layout
+   loops over its particles);
+3. the Euler-Maruyama update with its Philox noise (``kernels.particle_noise``,
+   ``kernels.euler_maruyama_step``), the periodic wrap, the packed grid lookup at the new
+   position and ``kernels.look_up_and_push_back`` (the full wall lookup near walls, the
+   push-back fallback; the environment layout's last loop runs it per particle too), cached in
+   ``lookup [E, N, 4]``, and its displacement since the last build: past skin / 2 it raises the
+   env's flag for the next step (4 max_i d_i^2 > skin^2 exactly when some 4 d_i^2 > skin^2, so
+   the lists are rebuilt at the same steps as in the environment layout).
 
 Positions are double-buffered: even steps read ``position_um`` and write a scratch copy, odd
 steps the reverse, so a thread never reads a position that another thread of the same loop
@@ -45,7 +48,7 @@ from the scratch buffer after an odd count, the rebuild due after the last step,
 the sensed concentration, the step counter). Compile time grows faster than the unroll (first
 call on the loaded 2-core CPU machine: 4.3 s for 2 steps, 11.6 s for 4, 49 s for 8; Taichi's
 offline cache keeps it for later processes), so the CPU, where this layout serves the tests,
-unrolls 2 steps and CUDA ``STEPS_PER_LAUNCH_CUDA``. Each Taichi launch costs ~0.5 ms of Python
+unrolls 2 steps and CUDA ``STEPS_PER_LAUNCH_CUDA`` (4). Each Taichi launch costs ~0.5 ms of Python
 here (argument handling of 17 arrays and 18 scalars), which a GPU run pays per launch too.
 
 On this CPU the layout takes 2.2-2.9x the time of the environment layout (64 and 512 envs of
@@ -62,13 +65,7 @@ from typing import TYPE_CHECKING
 import taichi as ti
 import torch
 
-from taichi_capillary.grid import minimum_image_within
-from taichi_capillary.particles.forces import SIGMA_OVER_CUTOFF, bond_force, pair_force
-from taichi_capillary.particles.kernels import (
-    COUNTER_CAPS,
-    COUNTER_LIST_BUILDS,
-    COUNTER_LIST_OVERFLOWS,
-    COUNTER_PUSHBACKS,
+from taichi_capillary.particles.arrays import (
     F32_2,
     F32_3,
     F64_2,
@@ -78,11 +75,22 @@ from taichi_capillary.particles.kernels import (
     I32_3,
     I64_1,
     I64_2,
+)
+from taichi_capillary.particles.kernels import (
+    COUNTER_CAPS,
+    COUNTER_LIST_BUILDS,
+    COUNTER_LIST_OVERFLOWS,
+    COUNTER_PUSHBACKS,
     euler_maruyama_step,
+    look_up_and_push_back,
     particle_noise,
     refresh_lookup,
-    wall_and_flow_at,
     wrap,
+)
+from taichi_capillary.particles.neighbours import (
+    build_own_list,
+    gather_pair_force,
+    moved_past_skin,
 )
 from taichi_capillary.particles.rng import split_u64
 from taichi_capillary.particles.walls import sample_packed, sample_scalar
@@ -95,9 +103,16 @@ LAYOUTS = ("auto", "environment", "particle")
 ``particle`` (one thread per particle, this module) and ``auto`` (particle on CUDA,
 environment on the CPU)."""
 
-STEPS_PER_LAUNCH_CUDA = 8
+STEPS_PER_LAUNCH_CUDA = 4
 """Steps unrolled into one ``steps_kernel`` launch on CUDA (compile-time, even; each step is
-one top-level loop, one CUDA kernel launch inside the Taichi launch)."""
+one top-level loop, one CUDA kernel launch inside the Taichi launch).
+
+The trade-off is first-call compile time against Python launch overhead: an ``advance(n)``
+makes 2 + ceil(n / K) Taichi launches of ~0.5 ms of host time each (15 launches for a 50-step
+decision with K = 4, 9 with K = 8), while the first compile grows faster than K (on the loaded
+2-core CPU machine: 4.3 s for K = 2, 11.6 s for 4, 49 s for 8; cached across processes by
+Taichi's offline cache). 4 keeps the first call of every new configuration short; a long
+GPU run that is launch-bound may set 8 (``benchmarks/gpu.py --steps-per-launch``)."""
 
 
 def resolve_layout(layout: str, arch: str) -> str:
@@ -112,94 +127,6 @@ def resolve_layout(layout: str, arch: str) -> str:
 # ----------------------------------------------------------------------------------------------
 # Per-particle physics (@ti.func)
 # ----------------------------------------------------------------------------------------------
-
-
-@ti.func
-def build_own_list(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
-                   neighbour_count: I32_2, reference: F64_3, skin, width, height, periodic_x,
-                   bonds: ti.template(), first_bonded, bond_cutoff_sigma):
-    """Particle i's Verlet list: every j != i within a_i + a_j + skin (two blockages: their
-    bond cutoff + skin), in ascending j; returns 1 when the list overflowed the capacity.
-
-    Each pair is tested exactly as ``kernels.build_neighbour_list`` tests it (once, for
-    lo = min(i, j) and hi = max(i, j): separation r_hi - r_lo, reach (a_lo + skin) + a_hi), so
-    i's list holds the same entries in the same order there and here. Writes i's own list, count
-    and reference position only; reads the positions of its env.
-    """
-    n = position.shape[1]
-    capacity = neighbours.shape[2]
-    count = 0
-    for j in range(n):
-        if j != i:
-            lo = ti.min(i, j)
-            hi = ti.max(i, j)
-            dx = minimum_image_within(position[e, hi, 0] - position[e, lo, 0], width,
-                                      periodic_x)
-            dy = minimum_image_within(position[e, hi, 1] - position[e, lo, 1], height, 1)
-            reach = params[e, lo, 0] + skin + params[e, hi, 0]
-            if ti.static(bonds):
-                if lo >= first_bonded:  # and hi > lo: a blockage pair
-                    reach = (bond_cutoff_sigma * SIGMA_OVER_CUTOFF
-                             * (params[e, lo, 0] + params[e, hi, 0]) + skin)
-            if dx * dx + dy * dy < reach * reach:
-                if count < capacity:
-                    neighbours[e, i, count] = j
-                count += 1
-    neighbour_count[e, i] = count
-    reference[e, i, 0] = position[e, i, 0]
-    reference[e, i, 1] = position[e, i, 1]
-    return ti.select(count > capacity, 1, 0)
-
-
-@ti.func
-def gather_pair_force(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
-                      neighbour_count: I32_2, width, height, periodic_x, epsilon, extrapolation,
-                      bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon):
-    """The pair force on particle i of env e, (f_x, f_y): the body of
-    ``kernels.accumulate_pair_forces`` for one particle (pure gather over its list in ascending
-    j; all j when the list overflowed)."""
-    n = position.shape[1]
-    capacity = neighbours.shape[2]
-    xi = position[e, i, 0]
-    yi = position[e, i, 1]
-    ai = params[e, i, 0]
-    fxi = 0.0
-    fyi = 0.0
-    count = neighbour_count[e, i]
-    scan_all = count > capacity
-    stop = ti.select(scan_all, n, count)
-    for k in range(stop):
-        j = k
-        if not scan_all:
-            j = neighbours[e, i, k]
-        dx = ti.cast(minimum_image_within(position[e, j, 0] - xi, width, periodic_x), ti.f32)
-        dy = ti.cast(minimum_image_within(position[e, j, 1] - yi, height, 1), ti.f32)
-        cutoff = ai + params[e, j, 0]
-        if ti.static(bonds):
-            if i >= first_bonded and j >= first_bonded:
-                if j != i:
-                    fx, fy = bond_force(dx, dy, cutoff, bond_cutoff_sigma, bond_epsilon,
-                                        extrapolation)
-                    fxi += fx
-                    fyi += fy
-            elif j != i and dx * dx + dy * dy < cutoff * cutoff:
-                fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
-                fxi += fx
-                fyi += fy
-        elif j != i and dx * dx + dy * dy < cutoff * cutoff:
-            fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
-            fxi += fx
-            fyi += fy
-    return fxi, fyi
-
-
-@ti.func
-def moved_past_skin(e, i, x, y, reference: F64_3, skin, width, height, periodic_x):
-    """1 when particle i is farther than skin / 2 from its position at the last list build."""
-    dx = minimum_image_within(x - reference[e, i, 0], width, periodic_x)
-    dy = minimum_image_within(y - reference[e, i, 1], height, 1)
-    largest = ti.max(ti.cast(0.0, ti.f64), dx * dx + dy * dy)
-    return ti.select(4.0 * largest > skin * skin, 1, 0)
 
 
 @ti.func
@@ -267,32 +194,19 @@ def look_up_walls(
     epsilon, extrapolation, pushback_fraction, skin,
 ):
     """After :func:`update_particle` moved particle i to (x, y): the packed lookup there
-    (distance, flow), the full wall lookup within reach of a wall and the push-back where
-    needed, the (wall force, flow) cached for the next step in ``lookup[e, i]`` (the sampling
-    loop and the last loop of ``kernels.advance_environment`` for one particle). Returns
-    (x, y) after the push-back and 1 when the particle moved past skin / 2, else 0."""
+    (distance, flow) and ``kernels.look_up_and_push_back`` (the full wall lookup within reach
+    of a wall, the push-back where needed), the (wall force, flow) cached for the next step in
+    ``lookup[e, i]``: the sampling loop and the last loop of ``kernels.advance_environment``
+    for one particle. Returns (x, y) after the push-back and 1 when the particle moved past
+    skin / 2, else 0."""
     if has_grid != 0:
-        radius = params[e, i, 0]
         d, ux, uy = sample_packed(grid, ti.cast(x, ti.f32), ti.cast(y, ti.f32), inv_dx,
                                   periodic_x)
-        nx = 0.0
-        ny = 0.0
-        fx = 0.0
-        fy = 0.0
-        if has_walls != 0 and d < radius:  # within reach of the wall: the full lookup
-            d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                extrapolation)
-        if has_walls != 0 and d < pushback_fraction * radius:
-            # fallback: move the centre back out along the normal, and count it
-            out = pushback_fraction * radius - d
-            x += out * nx
-            y += out * ny
-            y, crossed = wrap(y, height)
+        x, y, crossed, pushed, fx, fy, ux, uy = look_up_and_push_back(
+            x, y, params[e, i, 0], d, ux, uy, grid, normal, inv_dx, height, periodic_x,
+            has_walls, epsilon, extrapolation, pushback_fraction)
+        if pushed != 0:
             image[e, i] += crossed
-            d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-                x, y, radius, grid, normal, inv_dx, periodic_x, has_walls, epsilon,
-                extrapolation)
             ti.atomic_add(counters[e, COUNTER_PUSHBACKS], 1)
         lookup[e, i, 0] = fx
         lookup[e, i, 1] = fy
