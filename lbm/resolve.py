@@ -174,6 +174,9 @@ def resolve_steady_batch(
     """
     if start not in START_MODES:
         raise ValueError(f"start must be one of {START_MODES}, got {start!r}")
+    if pressure is not None and start != "pressure":
+        raise ValueError(f"pressure settings are used only with start='pressure', got "
+                         f"start={start!r}")
     state = _previous_state(previous)
     masks = np.asarray(masks)
     if masks.ndim == 2:

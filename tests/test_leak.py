@@ -22,12 +22,13 @@ def _network(refine: int = 1) -> np.ndarray:
     return np.kron(mask, np.ones((refine, refine), dtype=np.uint8))
 
 
-def _solver(refine: int = 1, flux_tolerance: float = 1e-5):
+def _solver(refine: int = 1, flux_tolerance: float = 1e-5, start: str = "pressure"):
     from taichi_capillary.applications.leak import LeakConfig, LeakSolver
 
     dx = DX_UM / refine
     return LeakSolver(_network(refine), dx, 0.2, 5e-6, DEPTH_UM / dx, "f64",
-                      LeakConfig(cut_y_um=15.0, flux_tolerance=flux_tolerance, batch_size=4))
+                      LeakConfig(cut_y_um=15.0, flux_tolerance=flux_tolerance, batch_size=4,
+                                 start=start))
 
 
 def _discs_in_left_vessel(count: int, seed: int = 1) -> np.ndarray:
@@ -57,6 +58,22 @@ def test_a_plug_filling_a_vessel_passes_under_one_percent_and_reroutes_the_rest(
     assert result.branches[0] < 0.01
     assert result.branches[1] > 1.01  # the other vessel takes part of the flow
     assert result.total < 0.8
+
+
+def test_both_warm_starts_give_the_same_leak(solver):
+    """The pressure start (the default) and the plain population start re-solve to the same
+    steady flow: their leaks agree within the two solves' flux tolerance."""
+    assert solver.config.start == "pressure"
+    plain = _solver(start="populations")
+    discs = _discs_in_left_vessel(6, seed=4)
+    configurations = [(discs[:n], np.full(n, 1.2)) for n in (2, 4, 6)]
+    for a, b in zip(solver.leak(configurations), plain.leak(configurations), strict=True):
+        assert a.converged and b.converged and a.solid_cells == b.solid_cells > 0
+        assert abs(a.total - b.total) < 4 * solver.config.flux_tolerance, (a.total, b.total)
+        np.testing.assert_allclose(a.branches, b.branches, rtol=0,
+                                   atol=4 * solver.config.flux_tolerance)
+    with pytest.raises(Exception, match="start must be one of"):
+        _solver(start="rest")
 
 
 def test_adding_discs_to_an_arrangement_never_raises_the_leak(solver):

@@ -79,16 +79,20 @@ def scenario(name: str, bed: dict | None = None):
     if name == "bed":
         geometry = Geometry(bed["mask"], float(bed["dx_um"]))
         flow = SimpleNamespace(velocity=bed["velocity"], dx_um=float(bed["dx_um"]))
-        return geometry, flow, _field_for(geometry), BED_SYSTEM, 3, None
+        # 8 envs x 138 particles: more than the 512 iterations Taichi's CPU backend gives one
+        # thread, so the particle layout's loops really run on two threads
+        return geometry, flow, _field_for(geometry), BED_SYSTEM, 8, None
     if name == "blocked":
         geometry, flow = _channel()
         system = {"n_robots": 3, "rbc_count": 6, "n_blockages": 6,
                   "displacement_cap_fraction": 0.05, "wall_pushback_fraction": 0.9}
         return geometry, flow, None, system, 2, CLUSTER_UM
-    if name == "open box":
+    if name in ("open box", "overflow"):
         system = {"n_robots": 4, "rbc_count": 20, "open_box_width_um": 30.0,
                   "open_box_height_um": 25.0, "rbc_rotational_diffusion": True,
                   "displacement_cap_fraction": 0.005}
+        if name == "overflow":  # lists of 2: most particles overflow and scan all partners
+            system["neighbour_capacity"] = 2
         return None, None, None, system, 3, None
     raise ValueError(name)
 
@@ -262,13 +266,14 @@ def test_particle_layout_is_bit_identical_with_one_and_two_threads(bed_runs, def
 
 
 def test_layouts_are_bit_identical_without_fast_math(default_flow, tmp_path):
-    cases = ("bed", "blocked", "open box")
+    cases = ("bed", "blocked", "open box", "overflow")
     specs = [f"{name}:{layout}:-" for name in cases for layout in ("environment", "particle")]
     specs += ["blocked:environment:3", "blocked:particle:3"]
     runs = _run_elsewhere(tmp_path, default_flow, 2, False, specs)
+    assert runs["overflow:environment:-"]["_counters"][-1][:, 3].sum() > 0  # lists overflowed
     for name in cases:
         env = runs[f"{name}:environment:-"]
-        _check_exercised(env, pushbacks=name != "open box")
+        _check_exercised(env, pushbacks=name not in ("open box", "overflow"))
         for key, value in runs[f"{name}:particle:-"].items():
             np.testing.assert_array_equal(value, env[key], f"{name}: {key}")
     for spec in ("blocked:environment:3", "blocked:particle:3"):  # switched after 3 calls

@@ -23,6 +23,7 @@ def test_uniform_red_blood_cells_stay_uniform_in_the_default_flow(default_scene)
     engine = ParticleEngine(system, geometry, default_scene.flow, default_scene.field,
                             n_envs=8)
     engine.reset()
+    start_y = engine.position_um.numpy()[..., 1].copy()  # no seam crossed yet
     fluid = geometry.mask > 0
     centres = (np.arange(fluid.shape[1]) + 0.5) * geometry.dx_um
     region = centres < 100.0  # the left branches
@@ -32,7 +33,7 @@ def test_uniform_red_blood_cells_stay_uniform_in_the_default_flow(default_scene)
         engine.advance(None, 2500)  # 5 s
         x = engine.position_um.numpy()[..., 0]
         shares.append(float(np.mean(x < 100.0)))
-    travelled = engine.time_s.max().item() * 1.0 * 2.5 * 2 * system.robot.radius_um
-    assert travelled > 200.0  # the cells did go round the bed
+    travelled = np.abs(engine.y_unwrapped_um.numpy() - start_y).mean()
+    assert travelled > 150.0, travelled  # the cells did go most of the way round the bed
     # 2,048 cells: a binomial spread of 0.011; allow 3.5 of it around the fluid share
     assert np.max(np.abs(np.array(shares) - expected)) < 0.04, (expected, shares)

@@ -77,7 +77,7 @@ def test_bad_sweep_settings_say_what_is_wrong() -> None:
 
 
 def test_local_workers_default_to_one_one_thread_shard_per_core(monkeypatch) -> None:
-    monkeypatch.setattr("os.cpu_count", lambda: 8)
+    monkeypatch.setattr("taichi_capillary.sweeps.executors.usable_cores", lambda: 8)
     automatic = ExecutorConfig()
     assert automatic.local_workers() == 8 and automatic.shard_threads() == 1
     # fewer pending shards than cores: one process per shard, the cores split between them
@@ -86,6 +86,7 @@ def test_local_workers_default_to_one_one_thread_shard_per_core(monkeypatch) -> 
     fixed = ExecutorConfig(workers=2)
     assert fixed.local_workers(pending=5) == 2 and fixed.shard_threads(5) == 4
     assert ExecutorConfig(workers=2, threads=3).shard_threads(5) == 3
+    assert ExecutorConfig(arch="cuda").local_workers(pending=5) == 1  # one GPU
     with pytest.raises(ConfigError, match="workers >= 1"):
         ExecutorConfig(workers=0)
 

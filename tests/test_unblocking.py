@@ -277,7 +277,7 @@ def test_the_configuration_rejects_unknown_keys_and_says_what_is_wrong() -> None
         UnblockingConfig.from_dict({"n_blockage": 3})
     with pytest.raises(ConfigError, match="flow_mode"):
         UnblockingConfig.from_dict({"flow_mode": "frozen"})
-    with pytest.raises(ConfigError, match="whole number of decision"):
+    with pytest.raises(ConfigError, match="whole multiple of the decision interval"):
         UnblockingConfig.from_dict({"flow_update_s": 0.25})
     with pytest.raises(ConfigError, match="unknown unblocking preset"):
         unblocking_preset("huge")

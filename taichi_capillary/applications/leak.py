@@ -73,8 +73,10 @@ class LeakConfig:
                 f"max_steps must be an integer >= 100, got {self.max_steps!r}")
         require(isinstance(self.batch_size, int) and self.batch_size >= 1,
                 f"batch_size must be a positive integer, got {self.batch_size!r}")
-        require(self.start in ("pressure", "populations"),
-                f"start must be 'pressure' or 'populations', got {self.start!r}")
+        from lbm.resolve import START_MODES
+
+        require(self.start in START_MODES,
+                f"start must be one of {START_MODES}, got {self.start!r}")
 
 
 @dataclass(frozen=True)

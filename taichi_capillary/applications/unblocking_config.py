@@ -14,7 +14,13 @@ from taichi_capillary.applications.blockages import (
     BlockageConfig,
 )
 from taichi_capillary.applications.leak import LeakConfig
-from taichi_capillary.config import ConfigError, from_mapping, merge_nested, require
+from taichi_capillary.config import (
+    ConfigError,
+    from_mapping,
+    merge_nested,
+    require,
+    require_whole_multiple,
+)
 from taichi_capillary.flow import DEFAULT_DEPTH_UM
 
 FLOW_MODES = ("resolved", "fixed")
@@ -149,10 +155,8 @@ class UnblockingConfig:
         require(self.precision in ("f32", "f64"), "precision must be 'f32' or 'f64'")
         require(self.upscale >= 1, "upscale must be a positive integer")
         require(self.dt_s > 0, f"dt_s must be positive, got {self.dt_s}")
-        steps = self.decision_interval_s / self.dt_s
-        require(abs(steps - round(steps)) < 1e-6 and round(steps) >= 1,
-                f"decision_interval_s ({self.decision_interval_s}) must be a whole number of "
-                f"time steps dt_s ({self.dt_s})")
+        require_whole_multiple("decision_interval_s", self.decision_interval_s, "time step dt_s",
+                               self.dt_s)
         require("dt_s" not in self.system and "n_blockages" not in self.system,
                 "set the time step with the dt_s key, not system.dt_s (the blockage count "
                 "comes from the plugs)")
@@ -160,15 +164,10 @@ class UnblockingConfig:
                 f"policy must be {HEURISTIC_POLICY!r} or the path of a member checkpoint "
                 f"(.pt), got {self.policy!r}")
         require(self.washout_s >= 0, "washout_s must be >= 0")
-        for name in ("flow_update_s", "record_every_s", "settle_s", "max_duration_s",
-                     "washout_s"):
-            ratio = getattr(self, name) / self.decision_interval_s
-            require(abs(ratio - round(ratio)) < 1e-6,
-                    f"{name} ({getattr(self, name)}) must be a whole number of decision "
-                    f"intervals ({self.decision_interval_s} s)")
-        require(round(self.flow_update_s / self.decision_interval_s) >= 1
-                and round(self.record_every_s / self.decision_interval_s) >= 1,
-                "flow_update_s and record_every_s must be at least one decision interval")
+        for name, at_least in (("flow_update_s", 1), ("record_every_s", 1), ("settle_s", 0),
+                               ("max_duration_s", 1), ("washout_s", 0)):
+            require_whole_multiple(name, getattr(self, name), "decision interval",
+                                   self.decision_interval_s, at_least=at_least)
 
     @staticmethod
     def from_dict(values: dict[str, Any] | None = None, **overrides: Any) -> UnblockingConfig:

@@ -206,6 +206,10 @@ class ChemotaxisEnv:
         followed by the same actions reproduces the same trajectory bit for bit.
         """
         if seed is not None:
+            if isinstance(seed, torch.Tensor) and seed.dim() == 0:
+                seed = int(seed)
+            if isinstance(seed, (str, bytes, float)):
+                raise TypeError(f"seed must be an int or a sequence of ints, got {seed!r}")
             if isinstance(seed, (int, np.integer)):
                 seeds = env_seeds(int(seed), self.n_envs)
             else:

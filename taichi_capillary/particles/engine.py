@@ -93,8 +93,12 @@ class ParticleEngine(EngineInputs):
         layout: how :meth:`advance` spreads the work over threads: "environment" (one thread
             per environment, ``kernels.advance_kernel``), "particle" (one thread per particle,
             ``parallel``, for GPUs) or "auto" (particle on CUDA, environment on the CPU). Both
-            give the same trajectories for a seed (bit for bit without fast math; with it the
-            compilers round the interpolated flow differently in the last float32 bit).
+            give the same trajectories for a seed bit for bit without fast math; with Taichi's
+            fast math (the default) the compilers round the interpolated flow differently in
+            the last float32 bit, positions differ by up to ~4e-7 µm after 300 steps and, as
+            for any chaotic dynamics, by more over long runs (statistics are the same). The
+            particle layout has been tested on the CPU backend only so far (no GPU was
+            available); ``layout="environment"`` is the fallback on CUDA.
     """
 
     def __init__(self, config: SystemConfig, geometry: Any | None, flow: Any | None,

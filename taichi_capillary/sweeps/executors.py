@@ -38,7 +38,7 @@ class ExecutorConfig:
     shard), each on one thread: on 2 cores two one-thread shards train 1.7x the member-episodes
     per second of one two-thread shard (``benchmarks/sweep.py``: a shard's Python, torch and
     Taichi phases alternate, and one process keeps both cores busy only in the engine). Ray and
-    SLURM: at most this many at once (None or 0 = no limit)."""
+    SLURM: at most this many at once (None or 0 = no limit). On CUDA, None is one worker."""
     threads: int | None = None
     """CPU threads per shard; None splits this machine's cores between the local workers
     (Ray: 1; SLURM: ``slurm_cpus_per_task``)."""
@@ -75,13 +75,24 @@ class ExecutorConfig:
             return self.slurm_cpus_per_task
         if self.executor == "ray":
             return 1
-        return max(1, (os.cpu_count() or 1) // self.local_workers(pending))
+        return max(1, usable_cores() // self.local_workers(pending))
 
     def local_workers(self, pending: int | None = None) -> int:
-        """Processes of the local executor: ``workers``, or one per core when None (at most
-        ``pending`` when given)."""
-        workers = self.workers if self.workers is not None else (os.cpu_count() or 1)
+        """Processes of the local executor: ``workers``, or when None one per usable core on
+        the CPU and one on CUDA (one GPU); at most ``pending`` when given."""
+        if self.workers is not None:
+            workers = self.workers
+        else:
+            workers = 1 if self.arch == "cuda" else usable_cores()
         return max(1, min(workers, pending) if pending else workers)
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity: a SLURM job's or a container's share),
+    else ``os.cpu_count()``."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
 
 
 def prepare_folder(sweep: SweepConfig, out: Path) -> None:
@@ -233,7 +244,7 @@ def _run_ray(sweep: SweepConfig, out: Path, pending: list[int], threads: int,
     if not ray.is_initialized():
         ray.init(address=executor.ray_address, include_dashboard=False,
                  log_to_driver=False, **({} if executor.ray_address else
-                                         {"num_cpus": max(threads, os.cpu_count() or 1)}))
+                                         {"num_cpus": max(threads, usable_cores())}))
         started = True
     try:
         task = ray.remote(num_cpus=threads)(run_shard)
