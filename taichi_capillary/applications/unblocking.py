@@ -28,8 +28,11 @@ goes on downstream to the venules, so it is removed from the system (the dynamic
 mask) and its exit time recorded (``remove_exited``), instead of re-entering through the feeder.
 
 Time step (``dt_s``, 0.5 ms): the bonded plugs need it; at the engine's 2 ms the displacement
-cap binds on 3-10 % of the particle-steps of a plug (``applications.pressed_plug``). The
-outputs give ``dt_s`` and ``caps_per_particle_step``.
+cap binds on 3-4 % of the particle-steps of a free plug and 12 % with robots pressing it
+(``applications.pressed_plug``, ``UnblockingConfig.dt_s``). The outputs give ``dt_s`` and
+``caps_per_particle_step`` (over all particles). Exits through the outflow are checked once per
+decision (a fragment may spend up to one decision wrapped at the top; its exit time is that
+decision's end).
 
 How a plug resists the stream (``flow_mode``): the flow is a fixed field, so a plug feels only
 the drag of the flow it sits in. "resolved" (default, the physical choice): every

@@ -98,10 +98,10 @@ class UnblockingConfig:
     dt_s: float = 0.0005
     """Euler-Maruyama time step of the particles (``SystemConfig.dt_s``). 0.5 ms, not the
     engine's 2 ms: the 76.94 kT bonds of a plug are too stiff for 2 ms, where the engine's
-    displacement cap binds on 3-4 % of the particle-steps of a free plug and ~10 % of a plug
-    pressed by robots (the step is then not the model's); at 1 ms 0.3 % of a pressed plug's
-    steps are capped, at 0.5 ms and below none, and the bonded-neighbour distance of the
-    pressed plug agrees with 0.25 ms (``applications.pressed_plug``,
+    displacement cap binds on 3-4 % of the particle-steps of a free plug and 12.1 % of those
+    of a plug pressed by 12 robots (robots' steps included in the count; the step is then not
+    the model's); at 1 ms 0.31 %, at 0.5 ms and below none, and the bonded-neighbour distance
+    of the pressed plug agrees with 0.25 ms to 0.1 % (``applications.pressed_plug``,
     ``benchmarks/unblocking_timestep.py``)."""
     outflow_removal: bool = True
     """Blockage particles that leave the bed through its outflow (crossing the bottom y seam
