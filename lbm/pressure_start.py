@@ -309,10 +309,12 @@ def correct_running(lattice, networks: list[DarcyNetwork], settings: PressureSta
                                                                        strict=True)]
     steps = 0
     for _ in range(settings.cycles):
+        # density changes from the shifted populations (f - w, float64 copies): they keep the
+        # small delta rho exact where rho = 1 + delta rho would round it in an f32 lattice
         lattice.advance(settings.relax_steps)
-        before, _ = lattice.cell_fields()
+        before = lattice.populations().sum(axis=0)
         lattice.advance(settings.rate_window_steps)
-        after, _ = lattice.cell_fields()
+        after = lattice.populations().sum(axis=0)
         steps += settings.relax_steps + settings.rate_window_steps
         rate = (after - before) / settings.rate_window_steps
         state = lattice.populations()
