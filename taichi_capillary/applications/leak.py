@@ -57,9 +57,9 @@ class LeakConfig:
     start: str = "pressure"
     """Warm start of the re-solves (``lbm.resolve_steady_batch``): "pressure" (the free
     populations plus the Darcy-network pressure change of the discs and its corrections,
-    ``lbm.pressure_start``: 0.45x the time of "populations" on batches of 4 robot
-    configurations of the default bed, flux errors 4.5e-6 against 2.2e-5) or "populations"
-    (the free populations transferred to the new mask)."""
+    ``lbm.pressure_start``: 0.61x the time and 0.46x the steps of "populations" on a batch of 4
+    configurations of 6 robots on the default bed, ``benchmarks/leak_start.py``) or
+    "populations" (the free populations transferred to the new mask)."""
 
     def __post_init__(self) -> None:
         require(np.isfinite(self.cut_y_um), f"cut_y_um must be finite, got {self.cut_y_um}")
