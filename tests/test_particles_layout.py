@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 import torch
 
+from taichi_capillary.config import ConfigError
 from taichi_capillary.geometry import Geometry
 from taichi_capillary.particles import ParticleEngine, SystemConfig
 from taichi_capillary.particles.parallel import (
@@ -168,6 +169,12 @@ def test_layout_is_chosen_by_arch_and_validated(taichi_cpu):
     assert ParticleEngine(config, geometry, flow, None, 1, layout="particle").layout == "particle"
     with pytest.raises(ValueError, match="layout must be one of auto, environment, particle"):
         ParticleEngine(config, geometry, flow, None, 1, layout="gpu")
+    chosen = SystemConfig(n_robots=1, rbc_count=2, layout="particle")  # e.g. task.system
+    assert ParticleEngine(chosen, geometry, flow, None, 1).layout == "particle"
+    assert ParticleEngine(chosen, geometry, flow, None, 1,
+                          layout="environment").layout == "environment"  # the argument wins
+    with pytest.raises(ConfigError, match="layout must be one of"):
+        SystemConfig(layout="gpu")
 
 
 def test_particle_layout_steps_match_the_numpy_reference(taichi_cpu, monkeypatch):

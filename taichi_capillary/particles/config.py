@@ -18,6 +18,11 @@ from taichi_capillary.physics import (
     thermal_energy_j,
 )
 
+LAYOUTS = ("auto", "environment", "particle")
+"""Engine layouts: ``environment`` (one thread per env, ``kernels.advance_kernel``),
+``particle`` (one thread per particle, ``parallel``) and ``auto`` (particle on CUDA,
+environment on the CPU)."""
+
 
 @dataclass(frozen=True)
 class ParticleConfig:
@@ -109,6 +114,12 @@ class SystemConfig:
     bond_cutoff_sigma: float = 2.5
     """Cutoff r_c of the blockage-blockage Lennard-Jones bond in units of its sigma (must exceed
     the WCA cutoff 2^(1/6) = 1.12 for an attractive part)."""
+    layout: str = "auto"
+    """How the engine spreads its work over threads (``particles.parallel``): "environment"
+    (one thread per environment), "particle" (one per particle, for GPUs) or "auto" (particle
+    on CUDA, environment on the CPU). Trajectories are the same either way (see
+    ``ParticleEngine``); "environment" is the fallback on CUDA, where the particle layout has
+    not yet been run."""
     robot: ParticleConfig = field(default_factory=ParticleConfig)
     """Default robot parameters for every environment."""
 
@@ -131,6 +142,8 @@ class SystemConfig:
         require(self.wall_normal_smoothing_px >= 0, "wall_normal_smoothing_px must be >= 0")
         require(self.neighbour_skin_um > 0, "neighbour_skin_um must be positive")
         require(1 <= self.neighbour_capacity <= 256, "neighbour_capacity must be in [1, 256]")
+        require(self.layout in LAYOUTS,
+                f"layout must be one of {', '.join(LAYOUTS)}, got {self.layout!r}")
         require(0 <= self.robot_start_y_min_fraction < self.robot_start_y_max_fraction <= 1,
                 "need 0 <= robot_start_y_min_fraction < robot_start_y_max_fraction <= 1")
         require(self.placement_attempts >= 1, "placement_attempts must be >= 1")

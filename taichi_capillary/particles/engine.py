@@ -90,7 +90,8 @@ class ParticleEngine(EngineInputs):
         n_envs: number of environments E.
         device: torch device of the state; must match Taichi's arch ("cpu" or "cuda"). When
             Taichi is not initialised yet, the engine initialises it on this device's arch.
-        layout: how :meth:`advance` spreads the work over threads: "environment" (one thread
+        layout: how :meth:`advance` spreads the work over threads (None: ``config.layout``,
+            which users set through the task's ``system`` table): "environment" (one thread
             per environment, ``kernels.advance_kernel``), "particle" (one thread per particle,
             ``parallel``, for GPUs) or "auto" (particle on CUDA, environment on the CPU). Both
             give the same trajectories for a seed bit for bit without fast math; with Taichi's
@@ -103,7 +104,7 @@ class ParticleEngine(EngineInputs):
 
     def __init__(self, config: SystemConfig, geometry: Any | None, flow: Any | None,
                  concentration: Any | None, n_envs: int, device: str = "cpu",
-                 layout: str = "auto") -> None:
+                 layout: str | None = None) -> None:
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
         arch = current_arch()
@@ -122,7 +123,7 @@ class ParticleEngine(EngineInputs):
             raise ValueError(f"device {device!r} does not match Taichi's arch {arch!r}; the state "
                              f"is shared zero-copy, so create the engine with device={arch!r}")
         self.config = config
-        self.layout = resolve_layout(layout, arch)
+        self.layout = resolve_layout(config.layout if layout is None else layout, arch)
         """The layout in use: "environment" or "particle" (``layout`` resolved on the arch)."""
         self._block = 1 if arch == "cpu" else 32  # envs per thread block (see advance_kernel)
         self._spread = env_loop_spread(arch)  # loop iterations per env (see advance_kernel)

@@ -76,6 +76,7 @@ from taichi_capillary.particles.arrays import (
     I64_1,
     I64_2,
 )
+from taichi_capillary.particles.config import LAYOUTS
 from taichi_capillary.particles.kernels import (
     COUNTER_CAPS,
     COUNTER_LIST_BUILDS,
@@ -98,10 +99,6 @@ from taichi_capillary.particles.walls import sample_packed, sample_scalar
 if TYPE_CHECKING:
     from taichi_capillary.particles.engine import ParticleEngine
 
-LAYOUTS = ("auto", "environment", "particle")
-"""Engine layouts: ``environment`` (one thread per env, ``kernels.advance_kernel``),
-``particle`` (one thread per particle, this module) and ``auto`` (particle on CUDA,
-environment on the CPU)."""
 
 STEPS_PER_LAUNCH_CUDA = 4
 """Steps unrolled into one ``steps_kernel`` launch on CUDA (compile-time, even; each step is
