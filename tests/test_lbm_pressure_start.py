@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_lbm_resolve import _network, _with_disc
 
 NU, FORCE = 0.2, 5e-6
 
@@ -27,23 +28,6 @@ def _slit_flux(width: float, friction: float) -> float:
         return width**3 / (12 * NU)
     root = np.sqrt(friction / NU)
     return (width - 2 * np.tanh(root * width / 2) / root) / friction
-
-
-def _network() -> np.ndarray:
-    """Two vertical channels (periodic in y) joined by a wide and a narrow cross link."""
-    mask = np.zeros((48, 24), dtype=np.uint8)
-    mask[:, 2:8] = 1
-    mask[:, 14:19] = 1
-    mask[20:25, 2:19] = 1
-    mask[30:33, 8:14] = 1
-    return mask
-
-
-def _with_disc(mask: np.ndarray, j: float, i: float, radius: float) -> np.ndarray:
-    jj, ii = np.mgrid[0:mask.shape[0], 0:mask.shape[1]]
-    out = mask.copy()
-    out[(jj - j) ** 2 + (ii - i) ** 2 <= radius**2] = 0
-    return out
 
 
 @pytest.mark.parametrize("friction", [0.0, 0.004])

@@ -5,9 +5,9 @@ reference, positions / blockage starts / flow / chemical field replaced during a
 import numpy as np
 import pytest
 import torch
+from test_particles_engine import _channel
 
 from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv
-from taichi_capillary.geometry import Geometry
 from taichi_capillary.particles import ParticleEngine, SystemConfig
 from taichi_capillary.particles.forces import (
     bond_force_numpy,
@@ -28,20 +28,6 @@ class _Grid:
         self.concentration = concentration
         if sources_um is not None:
             self.sources_um = sources_um
-
-
-def _channel(ny=64, nx=40, left=8, right=32, dx=0.4):
-    """A straight channel (walls along grid lines, where the reference's walls are exact) with
-    a parabolic flow that has an x component too."""
-    mask = np.zeros((ny, nx), dtype=np.uint8)
-    mask[:, left:right] = 1
-    x = (np.arange(nx) + 0.5) * dx
-    profile = np.clip((x - left * dx) * (right * dx - x), 0, None)
-    profile /= profile[mask[0] == 1].mean()
-    velocity = np.zeros((ny, nx, 2), dtype=np.float32)
-    velocity[..., 1] = -profile
-    velocity[..., 0] = 0.2 * profile
-    return Geometry(mask, dx), _Grid(dx, velocity=velocity)
 
 
 CLUSTER_UM = np.array([[6.4, 8.0], [8.8, 8.0], [7.6, 10.08], [5.2, 10.2], [9.9, 10.3],

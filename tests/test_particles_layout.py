@@ -31,6 +31,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
+from test_particles_engine import _channel
 
 from taichi_capillary.config import ConfigError
 from taichi_capillary.geometry import Geometry
@@ -55,18 +56,6 @@ CLUSTER_UM = np.array([[6.4, 8.0], [8.8, 8.0], [7.6, 10.08], [5.2, 10.2], [9.9, 
 STATE = ("position_um", "orientation_rad", "image", "y_unwrapped_um", "step", "_counters",
          "_neighbours", "_neighbour_count", "_reference", "_lookup", "_cache_valid")
 """Engine state compared after every call (the public state and the caches)."""
-
-
-def _channel(ny=64, nx=40, left=8, right=32, dx=0.4):
-    mask = np.zeros((ny, nx), dtype=np.uint8)
-    mask[:, left:right] = 1
-    x = (np.arange(nx) + 0.5) * dx
-    profile = np.clip((x - left * dx) * (right * dx - x), 0, None)
-    profile /= profile[mask[0] == 1].mean()
-    velocity = np.zeros((ny, nx, 2), dtype=np.float32)
-    velocity[..., 1] = -profile
-    velocity[..., 0] = 0.2 * profile
-    return Geometry(mask, dx), SimpleNamespace(velocity=velocity, dx_um=dx)
 
 
 def _field_for(geometry) -> SimpleNamespace:

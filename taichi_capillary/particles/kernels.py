@@ -222,6 +222,24 @@ def euler_maruyama_step(
     return new_x, new_y, new_theta, capped
 
 
+
+@ti.func
+def move_particle(e, i, x, y, theta, params: F32_3, actions: I32_2, n_robots, n_single,
+                  step_lo, step_hi, key0, key1, force_x, force_y, flow_x, flow_y, swim_step,
+                  turn_step, flow_step, cap_fraction):
+    """One step of particle ``i`` of env ``e`` from (x, y, theta): its action (robots), its
+    noise and the Euler-Maruyama update under the total force and the flow; returns
+    (x, y, theta, capped) unwrapped. Shared by both layouts."""
+    action = 3
+    if i < n_robots:
+        action = actions[e, i]
+    gx, gy, g_theta = particle_noise(i, n_single, step_lo, step_hi, key0, key1)
+    return euler_maruyama_step(
+        x, y, theta, params[e, i, 0], params[e, i, 1], params[e, i, 2], params[e, i, 3],
+        force_x, force_y, flow_x, flow_y, i < n_robots, action, swim_step, turn_step,
+        flow_step, i < n_single, cap_fraction, gx, gy, g_theta)
+
+
 @ti.func
 def advance_environment(
     e, position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2,
@@ -277,19 +295,12 @@ def advance_environment(
                                width, height, periodic_x, epsilon, extrapolation, bonds,
                                first_bonded, bond_cutoff_sigma, bond_epsilon)
         for i in range(n):
-            x = position[e, i, 0]
-            y = position[e, i, 1]
-            theta = orientation[e, i]
-            radius = params[e, i, 0]
-            action = 3
-            if i < n_robots:
-                action = actions[e, i]
-            gx, gy, g_theta = particle_noise(i, n_single, step_lo, step_hi, key0, key1)
-            x, y, theta, capped = euler_maruyama_step(
-                x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
+            x, y, theta, capped = move_particle(
+                e, i, position[e, i, 0], position[e, i, 1], orientation[e, i], params, actions,
+                n_robots, n_single, step_lo, step_hi, key0, key1,
                 pair[2 * i] + cached[4 * i], pair[2 * i + 1] + cached[4 * i + 1],
-                cached[4 * i + 2], cached[4 * i + 3], i < n_robots, action, swim_step,
-                turn_step, flow_step, i < n_single, cap_fraction, gx, gy, g_theta)
+                cached[4 * i + 2], cached[4 * i + 3], swim_step, turn_step, flow_step,
+                cap_fraction)
             caps += capped
             y, crossed = wrap(y, height)
             if periodic_x != 0:

@@ -82,9 +82,8 @@ from taichi_capillary.particles.kernels import (
     COUNTER_LIST_BUILDS,
     COUNTER_LIST_OVERFLOWS,
     COUNTER_PUSHBACKS,
-    euler_maruyama_step,
     look_up_and_push_back,
-    particle_noise,
+    move_particle,
     refresh_lookup,
     wrap,
 )
@@ -160,19 +159,11 @@ def update_particle(
     n_single = n_robots
     if rotate_passive != 0:
         n_single = n
-    x = source[e, i, 0]
-    y = source[e, i, 1]
-    theta = orientation[e, i]
-    radius = params[e, i, 0]
-    action = 3
-    if i < n_robots:
-        action = actions[e, i]
-    gx, gy, g_theta = particle_noise(i, n_single, step_lo, step_hi, key0, key1)
-    x, y, theta, capped = euler_maruyama_step(
-        x, y, theta, radius, params[e, i, 1], params[e, i, 2], params[e, i, 3],
-        pair_x + lookup[e, i, 0], pair_y + lookup[e, i, 1], lookup[e, i, 2], lookup[e, i, 3],
-        i < n_robots, action, env_params[e, 0], env_params[e, 1], env_params[e, 2],
-        i < n_single, cap_fraction, gx, gy, g_theta)
+    x, y, theta, capped = move_particle(
+        e, i, source[e, i, 0], source[e, i, 1], orientation[e, i], params, actions, n_robots,
+        n_single, step_lo, step_hi, key0, key1, pair_x + lookup[e, i, 0],
+        pair_y + lookup[e, i, 1], lookup[e, i, 2], lookup[e, i, 3], env_params[e, 0],
+        env_params[e, 1], env_params[e, 2], cap_fraction)
     if capped != 0:
         ti.atomic_add(counters[e, COUNTER_CAPS], 1)
     y, crossed = wrap(y, height)
