@@ -334,6 +334,17 @@ class _Arrangement:
         for key, value in values.items():
             self.records[key].append(value)
 
+    def advance_decision(self, actions: Any, flow_due: bool) -> bool:
+        """One decision interval under ``actions`` (None: robots idle); fragments that left
+        through the outflow are removed, and the flow is re-solved when ``flow_due`` or after a
+        removal. Returns whether the flow was re-solved."""
+        self.advance(actions, self.steps_per_decision)
+        self.time_s += self.config.decision_interval_s
+        removed = self.remove_exited()
+        if flow_due or removed:
+            self.update_flow()
+        return bool(flow_due or removed)
+
     def run(self, policy: Any, progress: bool, label: str) -> None:
         from tqdm import tqdm
 
@@ -342,11 +353,7 @@ class _Arrangement:
         every_record = int(round(config.record_every_s / config.decision_interval_s))
         settle = int(round(config.settle_s / config.decision_interval_s))
         for decision in range(settle):  # plugs settle, robots idle
-            self.advance(None, self.steps_per_decision)
-            self.time_s += config.decision_interval_s
-            removed = self.remove_exited()
-            if (decision + 1) % every_flow == 0 or removed:
-                self.update_flow()
+            self.advance_decision(None, (decision + 1) % every_flow == 0)
         self.blockage_settled = self.blockage_positions_all()
         self.record()
         previous = self.sense()
@@ -357,11 +364,7 @@ class _Arrangement:
             current = self.sense()
             observation = (config.observation_weight * (current - previous))[None, :, None]
             previous = current
-            self.advance(policy(observation), self.steps_per_decision)
-            self.time_s += config.decision_interval_s
-            removed = self.remove_exited()
-            if decision % every_flow == 0 or removed:
-                self.update_flow()
+            if self.advance_decision(policy(observation), decision % every_flow == 0):
                 if self.move_sources():
                     self.engine.set_concentration(self.concentration())
                     previous = self.sense()
@@ -383,11 +386,7 @@ class _Arrangement:
         bar.close()
         self.robots_off_s = self.time_s
         for decision in range(1, int(round(config.washout_s / config.decision_interval_s)) + 1):
-            self.advance(None, self.steps_per_decision)  # robots idle
-            self.time_s += config.decision_interval_s
-            removed = self.remove_exited()
-            if decision % every_flow == 0 or removed:
-                self.update_flow()
+            self.advance_decision(None, decision % every_flow == 0)  # robots idle
             if decision % every_record == 0:
                 self.record()
 
