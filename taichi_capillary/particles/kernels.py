@@ -151,15 +151,21 @@ def look_up_and_push_back(x, y, radius, d, ux, uy, grid: F32_3, normal: F32_3, i
 
 @ti.func
 def refresh_lookup(e, i, grid: F32_3, normal: F32_3, position: F64_3, params: F32_3,
-                   lookup: F32_3, inv_dx, periodic_x, has_walls, epsilon, extrapolation):
-    """``lookup[e, i]`` = (wall force x, y; flow u_x, u_y) at the particle's current position."""
-    d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
-        position[e, i, 0], position[e, i, 1], params[e, i, 0], grid, normal, inv_dx,
-        periodic_x, has_walls, epsilon, extrapolation)
-    lookup[e, i, 0] = fx
-    lookup[e, i, 1] = fy
-    lookup[e, i, 2] = ux
-    lookup[e, i, 3] = uy
+                   lookup: F32_3, inv_dx, periodic_x, has_grid, has_walls, epsilon,
+                   extrapolation):
+    """``lookup[e, i]`` = (wall force x, y; flow u_x, u_y) at the particle's current position
+    (zeros without a grid: the open box)."""
+    if has_grid != 0:
+        d, nx, ny, fx, fy, ux, uy = wall_and_flow_at(
+            position[e, i, 0], position[e, i, 1], params[e, i, 0], grid, normal, inv_dx,
+            periodic_x, has_walls, epsilon, extrapolation)
+        lookup[e, i, 0] = fx
+        lookup[e, i, 1] = fy
+        lookup[e, i, 2] = ux
+        lookup[e, i, 3] = uy
+    else:
+        for c in ti.static(range(4)):
+            lookup[e, i, c] = 0.0
 
 
 @ti.func
@@ -263,12 +269,8 @@ def advance_environment(
         # over from the last step are reused (recomputing them here could differ in the last
         # bit under fast math, and results must not depend on how steps are split)
         for i in range(n):
-            if has_grid != 0:
-                refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx,
-                               periodic_x, has_walls, epsilon, extrapolation)
-            else:
-                for c in ti.static(range(4)):
-                    lookup[e, i, c] = 0.0
+            refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx, periodic_x,
+                           has_grid, has_walls, epsilon, extrapolation)
         cache_valid[e] = 1
     cached = ti.Vector.zero(ti.f32, 4 * capacity)
     counts = ti.Vector.zero(ti.i32, capacity)

@@ -223,12 +223,8 @@ def begin_kernel(
             flags[e, c] = 0
     for e, i in ti.ndrange(position.shape[0], position.shape[1]):
         if cache_valid[e] == 0:
-            if has_grid != 0:
-                refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx,
-                               periodic_x, has_walls, epsilon, extrapolation)
-            else:
-                for c in ti.static(range(4)):
-                    lookup[e, i, c] = 0.0
+            refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx, periodic_x,
+                           has_grid, has_walls, epsilon, extrapolation)
         stale = moved_past_skin(e, i, position[e, i, 0], position[e, i, 1], reference, skin,
                                 width, height, periodic_x)
         if neighbour_count[e, 0] < 0 or stale != 0:
