@@ -54,7 +54,8 @@ CLUSTER_UM = np.array([[6.4, 8.0], [8.8, 8.0], [7.6, 10.08], [5.2, 10.2], [9.9, 
 """Blockage centres in the channel (pairs at, inside and beyond the bond minimum)."""
 
 STATE = ("position_um", "orientation_rad", "image", "y_unwrapped_um", "step", "_counters",
-         "_neighbours", "_neighbour_count", "_reference", "_lookup", "_cache_valid")
+         "_neighbours", "_neighbour_count", "_reference", "_lookup", "_cache_valid",
+         "_anchor", "_tethered")
 """Engine state compared after every call (the public state and the caches)."""
 
 
@@ -72,10 +73,12 @@ def scenario(name: str, bed: dict | None = None):
         # 8 envs x 138 particles: more than the 512 iterations Taichi's CPU backend gives one
         # thread, so the particle layout's loops really run on two threads
         return geometry, flow, _field_for(geometry), BED_SYSTEM, 8, None
-    if name == "blocked":
+    if name in ("blocked", "tethered"):
         geometry, flow = _channel()
         system = {"n_robots": 3, "rbc_count": 6, "n_blockages": 6,
                   "displacement_cap_fraction": 0.05, "wall_pushback_fraction": 0.9}
+        if name == "tethered":  # a short reach: some tethers break during the run
+            system.update(tether_stiffness_kt_per_um2=20.0, tether_reach_um=0.6)
         return geometry, flow, None, system, 2, CLUSTER_UM
     if name in ("open box", "overflow"):
         system = {"n_robots": 4, "rbc_count": 20, "open_box_width_um": 30.0,
@@ -96,6 +99,8 @@ def make_engine(name: str, layout: str, bed: dict | None = None, device: str = "
     if start is not None:
         engine.set_blockage_start(start)
     engine.reset()
+    if engine.config.tether_stiffness_kt_per_um2 > 0:
+        engine.attach_tethers()
     return engine
 
 
@@ -262,11 +267,15 @@ def test_particle_layout_is_bit_identical_with_one_and_two_threads(bed_runs, def
 
 
 def test_layouts_are_bit_identical_without_fast_math(default_flow, tmp_path):
-    cases = ("bed", "blocked", "open box", "overflow")
+    cases = ("bed", "blocked", "tethered", "open box", "overflow")
     specs = [f"{name}:{layout}:-" for name in cases for layout in ("environment", "particle")]
-    specs += ["blocked:environment:3", "blocked:particle:3"]
+    specs += ["blocked:environment:3", "blocked:particle:3", "tethered:particle:3"]
     runs = _run_elsewhere(tmp_path, default_flow, 2, False, specs)
     assert runs["overflow:environment:-"]["_counters"][-1][:, 3].sum() > 0  # lists overflowed
+    tethered = runs["tethered:environment:-"]["_tethered"]
+    assert tethered[0][:, -6:].all() and 0 < tethered[-1][:, -6:].sum() < 12  # some broke
+    np.testing.assert_array_equal(runs["tethered:particle:3"]["position_um"],
+                                  runs["tethered:environment:-"]["position_um"])
     for name in cases:
         env = runs[f"{name}:environment:-"]
         _check_exercised(env, pushbacks=name not in ("open box", "overflow"))

@@ -114,6 +114,14 @@ class SystemConfig:
     bond_cutoff_sigma: float = 2.5
     """Cutoff r_c of the blockage-blockage Lennard-Jones bond in units of its sigma (must exceed
     the WCA cutoff 2^(1/6) = 1.12 for an attractive part)."""
+    tether_stiffness_kt_per_um2: float = 0.0
+    """Stiffness k of the tethers that can hold blockage particles to anchor points
+    (``ParticleEngine.attach_tethers``), in kT/µm²: F = -k (r - r0), minimum image in y, while
+    |r - r0| <= tether_reach_um. 0: no tethers (the kernels compile as without them)."""
+    tether_reach_um: float = 1.0
+    """A tether breaks for good the first step its particle lies farther than this from its
+    anchor (checked before the step's forces; a broken tether gives no force): it holds at
+    most k x reach (kT/µm) per particle."""
     layout: str = "auto"
     """How the engine spreads its work over threads (``particles.parallel``): "environment"
     (one thread per environment), "particle" (one per particle, for GPUs) or "auto" (particle
@@ -155,6 +163,10 @@ class SystemConfig:
         require(self.bond_cutoff_sigma > 2.0 ** (1.0 / 6.0),
                 f"bond_cutoff_sigma must exceed 2^(1/6) = 1.1225 (the WCA cutoff) for an "
                 f"attractive bond, got {self.bond_cutoff_sigma}")
+        require(self.tether_stiffness_kt_per_um2 >= 0,
+                f"tether_stiffness_kt_per_um2 must be >= 0, got {self.tether_stiffness_kt_per_um2}")
+        require(self.tether_reach_um > 0,
+                f"tether_reach_um must be positive, got {self.tether_reach_um}")
         require(self.open_box_width_um > 0 and self.open_box_height_um > 0,
                 "the open box size must be positive")
 

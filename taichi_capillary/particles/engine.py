@@ -9,7 +9,10 @@ the blockages; ``species_slices()`` gives ``{"robot": slice, "rbc": slice, "bloc
 Blockages (``SystemConfig.n_blockages``, radius ``blockage_radius_um``) are passive like the RBCs;
 two blockages interact by a Lennard-Jones bond (``forces.bond_force``), every other pair and
 blockage-wall by WCA. At a reset they are placed at random like the RBCs, or at the positions
-given to ``set_blockage_start`` (the others are then placed clear of them). Inputs that may change
+given to ``set_blockage_start`` (the others are then placed clear of them). With
+``SystemConfig.tether_stiffness_kt_per_um2`` > 0, ``attach_tethers`` holds blockages to where
+they are by harmonic tethers that break for good beyond ``tether_reach_um``
+(``kernels.tether_force``; ``tethered_blockages`` reads which still hold). Inputs that may change
 during a run (see ``inputs.EngineInputs``): ``set_flow``, ``set_concentration``,
 ``set_particle_positions`` (or write ``position_um`` and call ``positions_changed()``).
 
@@ -262,7 +265,9 @@ class ParticleEngine(EngineInputs):
         self._neighbours = torch.zeros((e, n, capacity), dtype=torch.int32, **options)
         self._neighbour_count = torch.full((e, n), -1, dtype=torch.int32, **options)
         self._reference = torch.zeros((e, n, 2), dtype=torch.float64, **options)
-        self._force = torch.zeros((e, n, 2), dtype=torch.float32, **options)
+        self._anchor = torch.zeros((e, n, 2), dtype=torch.float64, **options)
+        self._tethered = torch.zeros((e, n), dtype=torch.int32, **options)
+        self._tethers = bool(self.n_blockages > 0 and self.config.tether_stiffness_kt_per_um2 > 0)
         self._lookup = torch.zeros((e, n, 4), dtype=torch.float32, **options)
         self._failures = torch.zeros(e, dtype=torch.int32, **options)
         self._cache_valid = torch.zeros(e, dtype=torch.int32, **options)
@@ -488,7 +493,7 @@ class ParticleEngine(EngineInputs):
             self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
             self._params, self._env_params, self._actions(actions), self._seed, self.step,
             self._counters, self._grid, self._normal, self._neighbours, self._neighbour_count,
-            self._reference, self._force, self._lookup, self._cache_valid, int(n_steps),
+            self._reference, self._anchor, self._lookup, self._cache_valid, int(n_steps),
             self.n_robots,
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
@@ -496,7 +501,8 @@ class ParticleEngine(EngineInputs):
             int(cfg.rbc_rotational_diffusion), self._capacity, self._block, self._spread,
             self.n_blockages > 0, self.n_particles - self.n_blockages, cfg.bond_cutoff_sigma,
             cfg.bond_epsilon_kt, self._sense, self._field_or_dummy, self._field_inv_dx,
-            self._sensed)
+            self._sensed, self._tethers, self._tethered, cfg.tether_stiffness_kt_per_um2,
+            cfg.tether_reach_um)
         self._sensed_valid = self._sense
 
     def robot_concentration(self) -> torch.Tensor:
@@ -563,7 +569,8 @@ class ParticleEngine(EngineInputs):
 
     _STATE_TENSORS = ("position_um", "orientation_rad", "y_unwrapped_um", "image", "step",
                       "reset_count", "_counters", "_seed", "_neighbours", "_neighbour_count",
-                      "_reference", "_force", "_lookup", "_cache_valid")
+                      "_reference", "_anchor", "_tethered", "_lookup", "_cache_valid")
+    _OPTIONAL_STATE = ("_anchor", "_tethered")  # absent from states saved before tethers
 
     def state_dict(self) -> dict[str, Any]:
         """Everything that determines the future of the run, caches included, so that a run
@@ -579,6 +586,9 @@ class ParticleEngine(EngineInputs):
                                 flow_scale=settings["scale"])
         for name in self._STATE_TENSORS:
             target = getattr(self, name)
+            if name in self._OPTIONAL_STATE and name not in state:
+                target.zero_()  # no tethers
+                continue
             value = state[name]
             if tuple(value.shape) != tuple(target.shape):
                 raise ValueError(f"engine state {name!r} has shape {tuple(value.shape)}, this "

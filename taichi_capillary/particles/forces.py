@@ -220,3 +220,15 @@ def bond_force_numpy(dx, dy, contact, cutoff_sigma: float = 2.5, epsilon: float 
         magnitude = np.where(r < cutoff_sigma * sigma, magnitude, 0.0)
         scale = np.where(r > 0, magnitude / np.where(r > 0, r, 1.0), 0.0)
     return -scale * dx, -scale * dy
+
+
+def tether_force_numpy(dx, dy, tethered, stiffness: float, reach: float):
+    """NumPy twin of ``kernels.tether_force``: for displacements (dx, dy) = r - r0 from the
+    anchors (µm, minimum image already taken) and intact flags ``tethered``, returns
+    (fx, fy, still_tethered): -k (r - r0) where the tether holds and |r - r0| <= reach, zero
+    elsewhere; a tether stretched beyond reach is no longer tethered."""
+    dx = np.asarray(dx, dtype=np.float64)
+    dy = np.asarray(dy, dtype=np.float64)
+    holds = np.asarray(tethered, dtype=bool) & (dx * dx + dy * dy <= reach * reach)
+    return (np.where(holds, -stiffness * dx, 0.0), np.where(holds, -stiffness * dy, 0.0),
+            holds)

@@ -55,6 +55,9 @@ class EngineInputs:
     _neighbour_count: torch.Tensor
     _blockage_start: torch.Tensor | None
     _sensed_valid: bool
+    _tethers: bool
+    _anchor: torch.Tensor
+    _tethered: torch.Tensor
 
     def species_slices(self) -> dict[str, slice]:
         """Particle index ranges: ``{"robot": 0..n_robots, "rbc": .., "blockage": ..}`` (the
@@ -125,6 +128,36 @@ class EngineInputs:
             raw = raw.expand(self.n_envs, *raw.shape)
         self._blockage_start = self._checked_positions(
             raw.clone(), (self.n_envs, self.n_blockages, 2)).contiguous()
+
+    def attach_tethers(self, blockages: Any | None = None) -> None:
+        """Tether blockage particles to where they are now (``SystemConfig``'s
+        ``tether_stiffness_kt_per_um2`` and ``tether_reach_um``; ``kernels.tether_force``).
+
+        Args:
+            blockages: bool [n_blockages] or [E, n_blockages]: which blockage particles to
+                tether (None: all); the others' tethers are released.
+
+        Raises:
+            ValueError: without blockages, or when the tether stiffness is 0 (no tethers in
+                the kernels)."""
+        if not self._tethers:
+            raise ValueError("no tethers in this engine: it needs n_blockages > 0 and "
+                             "SystemConfig.tether_stiffness_kt_per_um2 > 0")
+        chosen = torch.ones(self.n_blockages, dtype=torch.bool) if blockages is None else (
+            torch.as_tensor(blockages, dtype=torch.bool).cpu())
+        chosen = chosen.expand(self.n_envs, self.n_blockages)
+        if chosen.shape != (self.n_envs, self.n_blockages):
+            raise ValueError(f"blockages must be [n_blockages] or [E, n_blockages] = "
+                             f"[{self.n_envs}, {self.n_blockages}], got {tuple(chosen.shape)}")
+        first = self.n_particles - self.n_blockages
+        self._anchor[:, first:] = self.position_um[:, first:]
+        self._tethered.zero_()
+        self._tethered[:, first:] = chosen.to(device=self.device, dtype=torch.int32)
+
+    def tethered_blockages(self) -> torch.Tensor:
+        """bool [E, n_blockages]: the blockage particles whose tether still holds (a tether
+        breaks for good when stretched beyond ``tether_reach_um``)."""
+        return self._tethered[:, self.n_particles - self.n_blockages:].bool().cpu()
 
     def set_flow(self, velocity: Any) -> None:
         """Replace the flow in place: ``velocity`` [ny, nx, 2] (x, y components; NumPy or torch)

@@ -40,6 +40,7 @@ results bit-identical and its speed unchanged (measured against the copies they 
 
 import taichi as ti
 
+from taichi_capillary.grid import minimum_image_within
 from taichi_capillary.particles.arrays import (
     F32_2,
     F32_3,
@@ -230,6 +231,25 @@ def euler_maruyama_step(
 
 
 @ti.func
+def tether_force(e, i, x, y, anchor: F64_3, tethered: I32_2, stiffness, reach, height):
+    """The tether of particle i of env e to ``anchor[e, i]``: (fx, fy) = -k (r - r0) in kT/µm
+    (minimum image in y) while ``tethered[e, i]`` and |r - r0| <= reach; a tether found
+    stretched beyond reach breaks for good (``tethered[e, i]`` = 0) and gives no force.
+    Shared by both layouts (``particles.forces.tether_force_numpy`` is its NumPy twin)."""
+    fx = ti.cast(0.0, ti.f32)
+    fy = ti.cast(0.0, ti.f32)
+    if tethered[e, i] != 0:
+        dx = ti.cast(x - anchor[e, i, 0], ti.f32)
+        dy = ti.cast(minimum_image_within(y - anchor[e, i, 1], height, 1), ti.f32)
+        if dx * dx + dy * dy > reach * reach:
+            tethered[e, i] = 0
+        else:
+            fx = -stiffness * dx
+            fy = -stiffness * dy
+    return fx, fy
+
+
+@ti.func
 def move_particle(e, i, x, y, theta, params: F32_3, actions: I32_2, n_robots, n_single,
                   step_lo, step_hi, key0, key1, force_x, force_y, flow_x, flow_y, swim_step,
                   turn_step, flow_step, cap_fraction):
@@ -255,7 +275,8 @@ def advance_environment(
     n_steps, n_robots, width, height, inv_dx, periodic_x, has_walls, has_grid, epsilon,
     extrapolation, cap_fraction, pushback_fraction, skin, rotate_passive,
     capacity: ti.template(), bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon,
-    sense: ti.template(), field: F32_2, field_inv_dx, sensed: F32_2,
+    sense: ti.template(), field: F32_2, field_inv_dx, sensed: F32_2, tethers: ti.template(),
+    anchor: F64_3, tethered: I32_2, tether_stiffness, tether_reach,
 ):
     """All ``n_steps`` steps of environment ``e`` (the body of ``advance_kernel``)."""
     n = position.shape[1]
@@ -297,10 +318,16 @@ def advance_environment(
                                width, height, periodic_x, epsilon, extrapolation, bonds,
                                first_bonded, bond_cutoff_sigma, bond_epsilon)
         for i in range(n):
+            force_x = pair[2 * i] + cached[4 * i]
+            force_y = pair[2 * i + 1] + cached[4 * i + 1]
+            if ti.static(tethers):
+                tx, ty = tether_force(e, i, position[e, i, 0], position[e, i, 1], anchor,
+                                      tethered, tether_stiffness, tether_reach, height)
+                force_x += tx
+                force_y += ty
             x, y, theta, capped = move_particle(
                 e, i, position[e, i, 0], position[e, i, 1], orientation[e, i], params, actions,
-                n_robots, n_single, step_lo, step_hi, key0, key1,
-                pair[2 * i] + cached[4 * i], pair[2 * i + 1] + cached[4 * i + 1],
+                n_robots, n_single, step_lo, step_hi, key0, key1, force_x, force_y,
                 cached[4 * i + 2], cached[4 * i + 3], swim_step, turn_step, flow_step,
                 cap_fraction)
             caps += capped
@@ -368,14 +395,15 @@ def advance_kernel(
     position: F64_3, orientation: F64_2, image: I32_2, y_unwrapped: F64_2,
     params: F32_3, env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1,
     counters: I64_2, grid: F32_3, normal: F32_3, neighbours: I32_3, neighbour_count: I32_2,
-    reference: F64_3, force: F32_3, lookup: F32_3, cache_valid: I32_1,
+    reference: F64_3, anchor: F64_3, lookup: F32_3, cache_valid: I32_1,
     n_steps: ti.i32, n_robots: ti.i32, width: ti.f64, height: ti.f64, inv_dx: ti.f32,
     periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32,
     extrapolation: ti.f32, cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32,
     rotate_passive: ti.i32, capacity: ti.template(), block: ti.template(),
     spread: ti.template(), bonds: ti.template(), first_bonded: ti.i32,
     bond_cutoff_sigma: ti.f32, bond_epsilon: ti.f32, sense: ti.template(), field: F32_2,
-    field_inv_dx: ti.f32, sensed: F32_2,
+    field_inv_dx: ti.f32, sensed: F32_2, tethers: ti.template(), tethered: I32_2,
+    tether_stiffness: ti.f32, tether_reach: ti.f32,
 ):
     """Advance every environment by ``n_steps`` Euler–Maruyama steps (one launch).
 
@@ -390,13 +418,16 @@ def advance_kernel(
     thread-local buffers: short loops over local data let the CPU overlap independent
     particles, where one long loop body with global stores is latency-bound (measured 1.7x).
     The cached lookups are kept in ``lookup`` between calls, so results do not depend on how
-    the steps are split into calls. ``force`` is unused (kept for the layout of the arguments).
+    the steps are split into calls.
     ``bonds`` (compile-time) switches the blockage bonds on: pairs of particles >=
     ``first_bonded`` interact by the Lennard-Jones bond (cutoff ``bond_cutoff_sigma`` sigma,
     depth ``bond_epsilon`` kT); without blockages the kernel compiles exactly as before.
     ``sense`` (compile-time): afterwards sample the chemical ``field`` at the robots into
     ``sensed [E, n_robots]`` (what ``sample_robots_kernel`` computes), saving a launch per
     decision.
+    ``tethers`` (compile-time) switches the tethers on (``tether_force``: particle i held to
+    ``anchor[e, i]`` while ``tethered[e, i]``, stiffness ``tether_stiffness`` kT/µm², breaking
+    beyond ``tether_reach`` µm); without them the kernel compiles exactly as before.
     """
     ti.loop_config(block_dim=block, block_dim_adaptive=False)
     for task in range(position.shape[0] * spread):
@@ -407,7 +438,8 @@ def advance_kernel(
                 reference, lookup, cache_valid, n_steps, n_robots, width, height, inv_dx,
                 periodic_x, has_walls, has_grid, epsilon, extrapolation, cap_fraction,
                 pushback_fraction, skin, rotate_passive, capacity, bonds, first_bonded,
-                bond_cutoff_sigma, bond_epsilon, sense, field, field_inv_dx, sensed)
+                bond_cutoff_sigma, bond_epsilon, sense, field, field_inv_dx, sensed, tethers,
+                anchor, tethered, tether_stiffness, tether_reach)
 
 
 @ti.kernel

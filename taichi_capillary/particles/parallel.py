@@ -85,6 +85,7 @@ from taichi_capillary.particles.kernels import (
     look_up_and_push_back,
     move_particle,
     refresh_lookup,
+    tether_force,
     wrap,
 )
 from taichi_capillary.particles.neighbours import (
@@ -147,7 +148,8 @@ def update_particle(
     e, i, s, source: F64_3, orientation: F64_2, image: I32_2, params: F32_3,
     env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1, counters: I64_2,
     pair_x, pair_y, lookup: F32_3, n_robots, width, height, periodic_x, cap_fraction,
-    rotate_passive,
+    rotate_passive, tethers: ti.template(), anchor: F64_3, tethered: I32_2, tether_stiffness,
+    tether_reach,
 ):
     """Step ``s`` of the call for particle i of env e: the update from its position in
     ``source`` with the pair force (pair_x, pair_y) and the cached wall force and flow, and the
@@ -159,11 +161,17 @@ def update_particle(
     n_single = n_robots
     if rotate_passive != 0:
         n_single = n
+    force_x = pair_x + lookup[e, i, 0]
+    force_y = pair_y + lookup[e, i, 1]
+    if ti.static(tethers):
+        tx, ty = tether_force(e, i, source[e, i, 0], source[e, i, 1], anchor, tethered,
+                              tether_stiffness, tether_reach, height)
+        force_x += tx
+        force_y += ty
     x, y, theta, capped = move_particle(
         e, i, source[e, i, 0], source[e, i, 1], orientation[e, i], params, actions, n_robots,
-        n_single, step_lo, step_hi, key0, key1, pair_x + lookup[e, i, 0],
-        pair_y + lookup[e, i, 1], lookup[e, i, 2], lookup[e, i, 3], env_params[e, 0],
-        env_params[e, 1], env_params[e, 2], cap_fraction)
+        n_single, step_lo, step_hi, key0, key1, force_x, force_y, lookup[e, i, 2],
+        lookup[e, i, 3], env_params[e, 0], env_params[e, 1], env_params[e, 2], cap_fraction)
     if capped != 0:
         ti.atomic_add(counters[e, COUNTER_CAPS], 1)
     y, crossed = wrap(y, height)
@@ -243,7 +251,8 @@ def steps_kernel(
     has_grid: ti.i32, epsilon: ti.f32, extrapolation: ti.f32, cap_fraction: ti.f32,
     pushback_fraction: ti.f32, skin: ti.f32, rotate_passive: ti.i32, unroll: ti.template(),
     bonds: ti.template(), first_bonded: ti.i32, bond_cutoff_sigma: ti.f32,
-    bond_epsilon: ti.f32,
+    bond_epsilon: ti.f32, tethers: ti.template(), anchor: F64_3, tethered: I32_2,
+    tether_stiffness: ti.f32, tether_reach: ti.f32,
 ):
     """Steps ``first .. first + active - 1`` of the call (``active`` <= ``unroll``, ``first``
     a multiple of the even ``unroll``), one top-level loop over (env, particle) per step:
@@ -269,7 +278,8 @@ def steps_kernel(
                 x, y = update_particle(e, i, s, source, orientation, image, params, env_params,
                                        actions, seed, step, counters, pair_x, pair_y, lookup,
                                        n_robots, width, height, periodic_x, cap_fraction,
-                                       rotate_passive)
+                                       rotate_passive, tethers, anchor, tethered,
+                                       tether_stiffness, tether_reach)
                 x, y, moved = look_up_walls(e, i, x, y, image, params, counters, grid, normal,
                                             reference, lookup, width, height, inv_dx,
                                             periodic_x, has_walls, has_grid, epsilon,
@@ -353,7 +363,8 @@ class ParticleParallel:
                 min(unroll, n_steps - first), g.n_robots, *common,
                 cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, skin,
                 int(cfg.rbc_rotational_diffusion), unroll, bonds, first_bonded,
-                cfg.bond_cutoff_sigma, cfg.bond_epsilon_kt)
+                cfg.bond_cutoff_sigma, cfg.bond_epsilon_kt, g._tethers, g._anchor,
+                g._tethered, cfg.tether_stiffness_kt_per_um2, cfg.tether_reach_um)
         end_kernel(g.position_um, self.scratch, g.image, g.y_unwrapped_um, g._params, g.step,
                    g._counters, g._neighbours, g._neighbour_count, g._reference, self.flags,
                    int(n_steps), g.n_robots, g.width_um, g.height_um, g.periodic_x, skin, bonds,

@@ -14,7 +14,8 @@ engine:
 * the flow by bilinear interpolation of the cell-centred velocity grid (``scipy.ndimage``);
 * the WCA pair and wall forces from the potential's closed form, and between two blockages
   (the last ``n_blockages`` particles) the Lennard-Jones bond -dV/dr, cut at
-  ``bond_cutoff_sigma`` sigma.
+  ``bond_cutoff_sigma`` sigma; tethers (given anchors) -k (r - r0) while within their reach
+  (``forces.tether_force_numpy``).
 
 Pairs are summed over all particles (minimum image) instead of neighbour lists.
 
@@ -84,6 +85,10 @@ class StepInputs:
     first_bonded: int = 2**62  # particles >= this index are blockages (default: none)
     bond_epsilon: float = 0.0  # LJ bond depth (kT)
     bond_cutoff_sigma: float = 2.5  # LJ bond cutoff in sigma
+    anchor: np.ndarray | None = None  # [E, N, 2] tether anchors (None: no tethers)
+    tethered: np.ndarray | None = None  # [E, N] bool: the tether holds
+    tether_stiffness: float = 0.0  # kT/µm²
+    tether_reach: float = 1.0  # µm
 
 
 def _per_env(value: Any, n_envs: int, default: float) -> np.ndarray:
@@ -95,7 +100,8 @@ def _per_env(value: Any, n_envs: int, default: float) -> np.ndarray:
 def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
                      position_um: Any, orientation_rad: Any, step: Any, actions: Any | None,
                      radius_um: Any = None, speed_bl_per_s: Any = None,
-                     flow_scale: Any = None, seed: Any = None) -> StepInputs:
+                     flow_scale: Any = None, seed: Any = None, anchor_um: Any = None,
+                     tethered: Any = None) -> StepInputs:
     """The inputs of one step, from the configuration and a state.
 
     Args:
@@ -108,6 +114,8 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
         actions: int [E, n_robots] (None: all idle).
         radius_um, speed_bl_per_s, flow_scale, seed: per-env robot settings [E] (or scalars);
             None takes ``config.robot``'s values and the seeds 0 .. E-1.
+        anchor_um, tethered: the tethers' anchors [E, N, 2] and intact flags [E, N] (None: no
+            tethers), with ``config.tether_stiffness_kt_per_um2`` and ``tether_reach_um``.
     """
     position = np.asarray(position_um, dtype=np.float64)
     n_envs, n = position.shape[:2]
@@ -163,7 +171,11 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
         pushback_fraction=float(config.wall_pushback_fraction),
         rotate_passive=bool(config.rbc_rotational_diffusion), first_bonded=first_bonded,
         bond_epsilon=float(config.bond_epsilon_kt),
-        bond_cutoff_sigma=float(config.bond_cutoff_sigma))
+        bond_cutoff_sigma=float(config.bond_cutoff_sigma),
+        anchor=None if anchor_um is None else np.asarray(anchor_um, dtype=np.float64).copy(),
+        tethered=None if tethered is None else np.asarray(tethered, dtype=bool).copy(),
+        tether_stiffness=float(config.tether_stiffness_kt_per_um2),
+        tether_reach=float(config.tether_reach_um))
 
 
 def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robots: int,
@@ -307,7 +319,8 @@ def flow_velocity(velocity: np.ndarray, dx: float, x: np.ndarray, y: np.ndarray,
 
 
 def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
-    """One Euler–Maruyama step; returns position, orientation, y_shift, capped, pushed."""
+    """One Euler–Maruyama step; returns position, orientation, y_shift, capped, pushed and
+    tethered (the tethers still holding; None without tethers)."""
     s = inputs
     pos = s.position.copy()
     n_envs, n = pos.shape[:2]
@@ -336,6 +349,16 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
         distance, normal = wall_distance(s.walls, pos[..., 0], pos[..., 1])
         push = wca_force(distance, radius, s.epsilon, s.extrapolation)
         force += push[..., None] * normal
+    tethered = None
+    if s.anchor is not None:
+        from taichi_capillary.particles.forces import tether_force_numpy
+
+        offset_x = pos[..., 0] - s.anchor[..., 0]
+        offset_y = _minimum_image(pos[..., 1] - s.anchor[..., 1], s.height, True)
+        tx, ty, tethered = tether_force_numpy(offset_x, offset_y, s.tethered, s.tether_stiffness,
+                                              s.tether_reach)
+        force[..., 0] += tx
+        force[..., 1] += ty
     step = s.mobility_dt[..., None] * force
     theta = s.orientation.copy()
     turn = np.zeros_like(theta)
@@ -371,4 +394,4 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
         pos[..., 1] -= shift * s.height
         y_shift += shift
     return {"position": pos, "orientation": theta, "y_shift": y_shift, "capped": capped,
-            "pushed": pushed}
+            "pushed": pushed, "tethered": tethered}
