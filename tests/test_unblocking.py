@@ -236,8 +236,10 @@ def test_the_fixed_flow_carries_a_plug_off_its_site_which_switches_everything_of
         taichi_cpu, channel_image, tmp_path) -> None:
     from taichi_capillary.applications.unblocking import run_unblocking
 
+    # without tethers (they would hold the plug against the free flow's drag)
     config = _tiny(channel_image, n_robots=2, flow_mode="fixed", max_duration_s=30.0,
-                   blockage={"clearance_radius_um": 3.0}, system={"rbc_count": 0})
+                   blockage={"clearance_radius_um": 3.0, "tether_stiffness_kt_per_um2": 0.0},
+                   system={"rbc_count": 0})
     path = run_unblocking(config, tmp_path, progress=False)
     summary = json.loads(path.read_text())
     result = summary["arrangements"]["horizontal"]

@@ -15,6 +15,13 @@ and the flow their particles feel (SPEC section 8).
   site (minimum image in y) and, where the flow is re-solved, the vessel through the site
   carries at least ``open_fraction`` of its free flux again. A cleared site stays cleared (its
   source is switched off).
+* Adhesion (``BlockageConfig.tether_*``, ``tether_rule``): a plug resists the stream because
+  its particles adhere to the vessel where they were packed, each by a harmonic tether that
+  breaks for good when stretched beyond its reach (robots pushing together break them; the
+  stream alone does not). A particle whose tether broke is loose debris: the re-solved flow no
+  longer has it as an obstacle (so a dislodged plug is carried on by its vessel's stream
+  instead of sealing the vessel wherever it is pushed), and the leak measurements still
+  rasterise it.
 * Flow felt by the particles (``obstacle_flow``): the flow re-solved with the blockage
   particles as solid discs. The solve gives no velocity inside the discs, so either each
   particle's disc takes the mean velocity of the fluid within ``shell_um`` of that disc
@@ -78,6 +85,19 @@ class BlockageConfig:
     max_half_width_um: float = 5.0
     """A plug row extends at most this far left and right of the site (so that a row meeting
     a junction does not fill the side vessel)."""
+    tether_stiffness_kt_per_um2: float = 20.0
+    """Each blockage particle adheres to the vessel where it was packed (the lesion): a
+    harmonic tether to that point (``SystemConfig.tether_stiffness_kt_per_um2``; k = 20 kT/µm²
+    puts a plug's thermal wander at ~0.1 µm and holds up to k x reach = 20 kT/µm per particle,
+    160 for a plug of 8: against the drag of the stream, ~6 kT/µm per particle at the mean free
+    speed, but not against two or three robots pushing, 64 kT/µm each). 0: no tethers (a plug
+    is then held only by the still fluid of its own seal)."""
+    tether_reach_um: float = 1.0
+    """A tether stretched beyond this breaks for good (``SystemConfig.tether_reach_um``). A
+    particle whose tether broke is loose debris (``tether_rule``): where the flow is
+    re-solved it is no longer an obstacle of the flow the particles feel (a dislodged fragment
+    moves with its vessel's stream, as a piston does, instead of stopping the stream with its
+    own seal wherever it is pushed), but it is still a solid disc in every leak measurement."""
 
     def __post_init__(self) -> None:
         require(self.radius_um > 0, f"radius_um must be positive, got {self.radius_um}")
@@ -94,6 +114,11 @@ class BlockageConfig:
                 f"open_fraction must be in (0, 1], got {self.open_fraction}")
         require(self.max_half_width_um >= self.radius_um,
                 f"max_half_width_um must be at least radius_um, got {self.max_half_width_um}")
+        require(self.tether_stiffness_kt_per_um2 >= 0,
+                f"tether_stiffness_kt_per_um2 must be >= 0, got "
+                f"{self.tether_stiffness_kt_per_um2}")
+        require(self.tether_reach_um > 0,
+                f"tether_reach_um must be positive, got {self.tether_reach_um}")
 
 
 def arrangement_sites(geometry: Geometry, arrangement: str, n_sites: int,
@@ -212,6 +237,21 @@ def cleared_sites(blockage_um: np.ndarray, sites_um: np.ndarray, clearance_radiu
     dy = particles[:, None, 1] - sites[None, :, 1]
     dy -= height_um * np.round(dy / height_um)
     return ~(np.hypot(dx, dy) < clearance_radius_um).any(axis=0)
+
+
+def tether_rule(stiffness_kt_per_um2: float, reach_um: float, resolved: bool) -> str:
+    """The tethers and what a broken one means, in words, for the outputs."""
+    if stiffness_kt_per_um2 <= 0:
+        return ("no tethers: a plug is held only by the still fluid of its seal; every blockage "
+                "particle is an obstacle of the re-solved flow throughout" if resolved else
+                "no tethers: the plugs are held by nothing but the vessel walls")
+    rule = (f"each blockage particle is tethered where it was packed (F = -k (r - r0), k = "
+            f"{stiffness_kt_per_um2:g} kT/um^2); a tether stretched beyond "
+            f"{reach_um:g} um breaks for good and the particle is loose debris")
+    if resolved:
+        rule += (": no longer an obstacle of the re-solved flow the particles feel (carried by "
+                 "it like the robots and RBCs), still a solid disc in the leak measurements")
+    return rule
 
 
 def vessel_flux_ratio(velocity: np.ndarray, free_velocity: np.ndarray, free_mask: np.ndarray,

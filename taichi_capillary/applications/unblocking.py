@@ -5,7 +5,8 @@ side by side in neighbouring vessels at one height, see ``blockages.arrangement_
 
 1. the free flow is solved (no particles) and the plugs are packed at the sites
    (``blockages.plug_positions``); a chemical source sits on every site (f = sum of 1/d_k);
-2. the plugs settle for ``settle_s`` with the robots idle, then the blocked leak is measured
+2. the plugs settle for ``settle_s`` with the robots idle and the flow off (``settle``), each
+   blockage particle is then tethered where it sits, and the blocked leak is measured
    (plugs only, robots not rasterised);
 3. the robots act on the policy. Each plug's source sits on the plug: at the start on its
    site, then (``sources_follow_plugs``) on the centroid of the plug's particles, moved
@@ -16,7 +17,8 @@ side by side in neighbouring vessels at one height, see ``blockages.arrangement_
    itself is not sensed as a drop); when every site is cleared the robots
    are switched off (idle, and never part of the leak mask). A run that reaches
    ``max_duration_s`` first is recorded with ``cleared = false`` and goes on the same way;
-4. wash-out: with the robots off, the particles go on for ``washout_s`` in the flow (re-solved
+4. wash-out: with the robots off, the particles go on in the flow until no loose blockage
+   particle is left in the bed, at most ``washout_s`` (re-solved
    as before, debris leaving through the outflow removed), and then the restored leak is
    measured with the blockage particles where they are (the paper measured the final leak
    "only after agent deactivation", the state the network is left in). Times (``clearance_times_s``,
@@ -34,15 +36,24 @@ cap binds on 3-4 % of the particle-steps of a free plug and 12 % with robots pre
 decision (a fragment may spend up to one decision wrapped at the top; its exit time is that
 decision's end).
 
-How a plug resists the stream (``flow_mode``): the flow is a fixed field, so a plug feels only
-the drag of the flow it sits in. "resolved" (default, the physical choice): every
+How a plug resists the stream: its particles adhere to the vessel where they were packed
+(``BlockageConfig.tether_*``: a harmonic tether per particle, 20 kT/µm² up to a reach of 1 µm,
+that holds against the stream's drag but breaks for good under robots pushing together;
+``blockages.tether_rule``). A particle whose tether broke is loose debris. The flow
+(``flow_mode``) is a fixed field, so a particle feels only the drag of the flow it sits in.
+"resolved" (default, the physical choice): every
 ``flow_update_s`` the flow is re-solved with the blockage particles as solid discs (robots and
 RBCs are not obstacles for it), warm-started from the previous re-solve, and the particles feel
 that flow (``obstacle_velocity``: "particle", each blockage particle the mean of the fluid next
 to its own disc, ``blockages.particle_shell_flow``; or "group", each connected plug the mean of
 its shell, ``blockages.obstacle_flow``): a plug that seals a vessel sits in near-still fluid, a
-cleared vessel gets its flow back. "fixed" (the paper's): the free flow throughout; a plug then
-holds only where the vessel is too narrow for it to be carried on.
+cleared vessel gets its flow back. Only tethered particles are obstacles of that flow: a loose
+fragment is carried by it like the robots and RBCs (a dislodged plug moves with its vessel's
+stream, as a piston would, instead of stopping the stream with its own seal wherever the robots
+push it, which left plugs lodged in junctions for good), and it is still a solid disc in the
+leak measurements. "fixed" (the paper's): the free flow throughout; a plug then holds by its
+tethers against the free flow's drag (and, without tethers, only where the vessel is too
+narrow for it to be carried on).
 
 Outputs (``run_unblocking``): ``OUT/unblocking.json`` and one ``OUT/<arrangement>.h5`` per
 arrangement (see ``write_arrangement``); an arrangement whose ``.h5`` and ``.json`` exist with
@@ -65,6 +76,7 @@ from taichi_capillary.applications.blockages import (
     clearance_rule,
     cleared_sites,
     plug_positions,
+    tether_rule,
     vessel_flux_ratio,
 )
 from taichi_capillary.applications.leak import LeakSolver
@@ -138,6 +150,12 @@ class _Arrangement:
         plugs = [plug_positions(geometry, sdf, tuple(site), blockage) for site in self.sites]
         self.plug_of = np.concatenate([np.full(len(p), k) for k, p in enumerate(plugs)])
         self.blockage_initial = np.concatenate(plugs)
+        self.anchored = np.ones(len(self.blockage_initial), dtype=bool)
+        """bool [n]: the blockage particles whose tether holds (without tethers: all), the
+        obstacles of the re-solved flow; a tether once broken stays broken
+        (``update_anchors``)."""
+        self.loose_time_s = np.full(len(self.blockage_initial), np.nan)
+        """Time each blockage particle's tether broke (NaN: it held throughout)."""
         depth_lu = None if config.depth_um is None else um_to_lattice(config.depth_um,
                                                                       geometry.dx_um)
         flow_settings = FlowConfig()  # the lattice viscosity and body force of `capillary lbm`
@@ -154,7 +172,9 @@ class _Arrangement:
             SystemConfig, options, n_robots=config.n_robots,
             n_blockages=len(self.blockage_initial), blockage_radius_um=a,
             bond_epsilon_kt=blockage.bond_epsilon_kt,
-            bond_cutoff_sigma=blockage.bond_cutoff_sigma, dt_s=config.dt_s)
+            bond_cutoff_sigma=blockage.bond_cutoff_sigma, dt_s=config.dt_s,
+            tether_stiffness_kt_per_um2=blockage.tether_stiffness_kt_per_um2,
+            tether_reach_um=blockage.tether_reach_um)
         self.device = device
         self.free_flow = free_flow
         self.flow_velocity = np.asarray(free_flow.velocity)
@@ -165,6 +185,8 @@ class _Arrangement:
                                        flow_scale=config.flow_scale, seed=config.seed)
         self.engine.set_blockage_start(self.blockage_initial)
         self.engine.reset()
+        self.tethers_attached = False
+        """Whether the tethers are on (``settle`` attaches them at the settled positions)."""
         self.slices = self.engine.species_slices()
         self.alive = np.ones(len(self.blockage_initial), dtype=bool)
         """bool [n]: the blockage particles still in the bed (see ``remove_exited``)."""
@@ -187,7 +209,7 @@ class _Arrangement:
         self.steps_per_decision = int(round(config.decision_interval_s / system.dt_s))
         self.records: dict[str, list[Any]] = {key: [] for key in (
             "time_s", "blockage_um", "robot_um", "active", "source_um", "site_flux_ratio",
-            "dynamics_leak_total", "mean_robot_distance_um")}
+            "dynamics_leak_total", "mean_robot_distance_um", "anchored")}
         self.dynamics_leak = 1.0
         self.update_flow()
 
@@ -255,7 +277,8 @@ class _Arrangement:
         """Re-solve the flow around the blockages and hand it to the engine ("resolved")."""
         if self.obstacles is None:
             return
-        update = self.obstacles.update(self.blockage_positions())
+        anchored = self.anchored[self.alive]
+        update = self.obstacles.update(self.blockage_positions()[anchored])
         if update is not None:
             velocity, self.dynamics_leak = update
             self.flow_velocity = velocity
@@ -329,21 +352,55 @@ class _Arrangement:
                   "robot_um": robots, "active": self.active.copy(),
                   "source_um": self.sources.copy(), "site_flux_ratio": self.site_flux.copy(),
                   "dynamics_leak_total": self.dynamics_leak,
+                  "anchored": self.anchored & self.alive,
                   "mean_robot_distance_um": float(np.mean(distance)) if len(distance) and
                   np.isfinite(distance).all() else float("nan")}
         for key, value in values.items():
             self.records[key].append(value)
 
+    def update_anchors(self) -> bool:
+        """Mark the blockage particles whose tether broke since the last call as loose (the
+        engine breaks a tether stretched beyond its reach, for good); True if any came
+        loose."""
+        if not self.tethers_attached or self.engine.n_blockages == 0:
+            return False
+        index = np.flatnonzero(self.alive)
+        holding = self.engine.tethered_blockages()[0].numpy()
+        loosened = index[self.anchored[index] & ~holding]
+        if len(loosened) == 0:
+            return False
+        self.anchored[loosened] = False
+        self.loose_time_s[loosened] = self.time_s
+        return True
+
     def advance_decision(self, actions: Any, flow_due: bool) -> bool:
         """One decision interval under ``actions`` (None: robots idle); fragments that left
-        through the outflow are removed, and the flow is re-solved when ``flow_due`` or after a
-        removal. Returns whether the flow was re-solved."""
+        through the outflow are removed, particles whose tether broke marked loose, and the
+        flow is re-solved when ``flow_due`` or after a removal or a loosening (a loose particle
+        is no obstacle of it). Returns whether the flow was re-solved."""
         self.advance(actions, self.steps_per_decision)
         self.time_s += self.config.decision_interval_s
+        loosened = self.update_anchors()  # before a removal renumbers the particles
         removed = self.remove_exited()
-        if flow_due or removed:
+        if flow_due or removed or loosened:
             self.update_flow()
-        return bool(flow_due or removed)
+        return bool(flow_due or removed or loosened)
+
+    def settle(self) -> None:
+        """The plugs relax under their bonds and the walls for ``settle_s`` with the robots
+        idle and no particle feeling the flow (packed rows may start off the bonds' minimum;
+        a leaky plug would otherwise be dragged off its site before it adheres), then each
+        blockage particle is tethered where it sits and the flow comes on."""
+        config = self.config
+        every_flow = int(round(config.flow_update_s / config.decision_interval_s))
+        self.engine.set_env_parameters(flow_scale=0.0)
+        for decision in range(int(round(config.settle_s / config.decision_interval_s))):
+            self.advance_decision(None, (decision + 1) % every_flow == 0)
+        self.engine.set_env_parameters(flow_scale=config.flow_scale)
+        if config.blockage.tether_stiffness_kt_per_um2 > 0 and self.engine.n_blockages:
+            self.engine.attach_tethers()
+            self.tethers_attached = True
+        self.blockage_settled = self.blockage_positions_all()
 
     def run(self, policy: Any, progress: bool, label: str) -> None:
         from tqdm import tqdm
@@ -351,10 +408,7 @@ class _Arrangement:
         config = self.config
         every_flow = int(round(config.flow_update_s / config.decision_interval_s))
         every_record = int(round(config.record_every_s / config.decision_interval_s))
-        settle = int(round(config.settle_s / config.decision_interval_s))
-        for decision in range(settle):  # plugs settle, robots idle
-            self.advance_decision(None, (decision + 1) % every_flow == 0)
-        self.blockage_settled = self.blockage_positions_all()
+        self.settle()
         self.record()
         previous = self.sense()
         decisions = int(round(config.max_duration_s / config.decision_interval_s))
@@ -386,9 +440,12 @@ class _Arrangement:
         bar.close()
         self.robots_off_s = self.time_s
         for decision in range(1, int(round(config.washout_s / config.decision_interval_s)) + 1):
+            if self.tethers_attached and not (self.alive & ~self.anchored).any():
+                break  # no loose debris left in the bed
             self.advance_decision(None, decision % every_flow == 0)  # robots idle
             if decision % every_record == 0:
                 self.record()
+        self.washout_duration_s = self.time_s - self.robots_off_s
 
     def result(self) -> dict[str, Any]:
         a = self.config.blockage.radius_um
@@ -401,6 +458,7 @@ class _Arrangement:
         self.blockage_final = self.blockage_positions_all()
         counters = {k: int(v.sum()) for k, v in self.engine.counters.items()}
         exits = [None if np.isnan(t) else float(t) for t in self.exit_time_s]
+        loose = [None if np.isnan(t) else float(t) for t in self.loose_time_s]
         return {
             "free_leak": _leak_record(free, ranges), "blocked_leak": _leak_record(blocked, ranges),
             "restored_leak": _leak_record(restored, ranges),
@@ -420,6 +478,12 @@ class _Arrangement:
             "blockage_removed_per_plug": np.bincount(self.plug_of[~self.alive],
                                                      minlength=len(self.sites)).tolist(),
             "blockage_exit_times_s": exits,
+            "tether_rule": tether_rule(self.config.blockage.tether_stiffness_kt_per_um2,
+                                       self.config.blockage.tether_reach_um,
+                                       self.obstacles is not None),
+            "blockage_loose_times_s": loose,
+            "blockage_anchored_at_end": int((self.anchored & self.alive).sum()),
+            "blockage_loose_in_bed_at_end": int((~self.anchored & self.alive).sum()),
             "dt_s": self.system.dt_s,
             "particle_steps": int(self.particle_steps),
             "caps_per_particle_step": counters["displacement_caps"] / max(self.particle_steps,
@@ -427,6 +491,7 @@ class _Arrangement:
             "robots_switched_off_s": self.robots_off_s if not self.active.any() else None,
             "duration_s": self.robots_off_s,
             "washout_s": self.config.washout_s,
+            "washout_duration_s": self.washout_duration_s,
             "sites_clear_after_washout": (cleared_sites(
                 final, self.sites, self.config.blockage.clearance_radius_um,
                 self.geometry.height_um) & self.site_open()).tolist(),
@@ -446,7 +511,9 @@ def write_arrangement(path: Path, state: _Arrangement, summary: dict[str, Any],
     position arrays hold NaN for particles removed at the outflow), the recorded series
     (``time_s``, ``blockage_um`` [T, n, 2], ``robot_um`` [T, m, 2], ``active`` [T, K],
     ``source_um`` [T, K, 2], ``site_flux_ratio`` [T, K] (the flow part of the clearance
-    rule), ``dynamics_leak_total``, ``mean_robot_distance_um``); attrs ``dx_um``,
+    rule), ``dynamics_leak_total``, ``mean_robot_distance_um``, ``anchored`` [T, n] (uint8:
+    the tether holds, so an obstacle of the re-solved flow)), ``blockage_loose_time_s`` [n]
+    (when the tether broke; NaN: it held throughout); attrs ``dx_um``,
     ``sources_um`` and the provenance."""
     records = state.records
     with atomic_h5(path, {"unblocking": to_dict(config), "result": summary},
@@ -466,6 +533,8 @@ def write_arrangement(path: Path, state: _Arrangement, summary: dict[str, Any],
             handle.create_dataset(key, data=np.stack(records[key]).astype(np.float32),
                                   compression="gzip")
         handle.create_dataset("active", data=np.stack(records["active"]).astype(np.uint8))
+        handle.create_dataset("anchored", data=np.stack(records["anchored"]).astype(np.uint8))
+        handle.create_dataset("blockage_loose_time_s", data=state.loose_time_s)
         handle.create_dataset("source_um", data=np.stack(records["source_um"]))
         handle.create_dataset("site_flux_ratio", data=np.stack(records["site_flux_ratio"]))
         for key in ("dynamics_leak_total", "mean_robot_distance_um"):

@@ -87,10 +87,13 @@ class UnblockingConfig:
     """Time the plugs settle (robots idle) before the blocked leak is measured."""
     max_duration_s: float = 900.0
     """Longest time the robots act; not all sites cleared by then: cleared = false."""
-    washout_s: float = 30.0
-    """Time the particles go on in the flow after the robots are switched off (all sites
-    cleared, or max_duration_s reached) before the restored leak is measured: the state the
-    network is left in (debris that the stream carries out is removed at the outflow)."""
+    washout_s: float = 300.0
+    """Longest time the particles go on in the flow after the robots are switched off (all
+    sites cleared, or max_duration_s reached) before the restored leak is measured: the state
+    the network is left in. The wash-out ends sooner once no loose blockage particle (one
+    whose tether broke) is left in the bed, every fragment carried out through the outflow
+    (``outflow_removal``); without tethers it lasts washout_s. Loose plugs travel at about
+    the vessels' flow, ~1 µm/s here, and can hang at a junction for a minute or more."""
     record_every_s: float = 1.0
     """Interval of the recorded particle positions and active sources."""
     decision_interval_s: float = 0.1
