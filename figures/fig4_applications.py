@@ -203,8 +203,8 @@ def _restoration_panel(ax, unblocking: dict[str, Any] | None) -> None:
               for n in names]
     ax.set_xticks(np.arange(len(names)), labels)
     ax.set_ylabel("total leak (flux / healthy)")
-    ax.set_ylim(0, 1.15)
-    ax.legend()
+    ax.set_ylim(0, 1.3)
+    ax.legend(loc="upper center", ncol=3, fontsize="small")
     ax.set_title(title)
 
 
