@@ -104,3 +104,27 @@ def test_weak_tethers_give_way_and_the_stream_alone_clears_the_site(
     assert all(t is not None for t in result["blockage_loose_times_s"])
     assert result["cleared"] and result["restored_leak"]["total"] > result["blocked_leak"]["total"]
     assert "tethered" in result["tether_rule"]
+
+
+def test_removing_an_exited_particle_carries_every_other_particle_and_tether_over(
+        taichi_cpu, channel_image) -> None:  # noqa: F811
+    state = _state(channel_image, system={"rbc_count": 2})
+    engine = state.engine
+    _release(state, np.arange(len(state.anchored)) == 6)  # one loose particle, one gone
+    state.update_anchors()
+    before = {name: value.clone() for name, value in engine.state_dict().items()
+              if isinstance(value, torch.Tensor)}
+    first = engine.n_particles - engine.n_blockages
+    engine.image[0, first + 2] = -1  # particle 2 crossed the outflow
+    assert state.remove_exited()
+    after = state.engine
+    assert after is not engine and after.n_blockages == engine.n_blockages - 1
+    assert state.alive.tolist() == [True, True, False] + [True] * 5
+    keep = [k for k in range(engine.n_particles) if k != first + 2]
+    for name in ("position_um", "orientation_rad", "image", "_anchor", "_tethered"):
+        np.testing.assert_array_equal(getattr(after, name).numpy(),
+                                      before[name][:, keep].numpy(), name)
+    assert after.tethered_blockages()[0].tolist() == [True] * 5 + [False, True]
+    np.testing.assert_array_equal(after.step.numpy(), before["step"].numpy())
+    after.advance(None, 10)  # and it steps on, the tethers holding
+    assert after.tethered_blockages()[0].sum() == 6
