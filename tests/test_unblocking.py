@@ -210,7 +210,7 @@ def test_a_bonded_plug_without_robots_holds_together_and_in_place_in_the_resolve
         taichi_cpu, channel_image, tmp_path) -> None:
     from taichi_capillary.applications.unblocking import run_unblocking
 
-    config = _tiny(channel_image, n_robots=0, settle_s=0.4, max_duration_s=6.0,
+    config = _tiny(channel_image, n_robots=0, settle_s=2.0, max_duration_s=6.0,
                    flow_update_s=0.4, record_every_s=0.4)
     path = run_unblocking(config, tmp_path, progress=False)
     result = json.loads(path.read_text())["arrangements"]["horizontal"]

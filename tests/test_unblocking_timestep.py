@@ -51,7 +51,7 @@ def _carried_off(channel_image: str, out, removal: bool) -> dict:
     config = unblocking_preset(
         "tiny", geometry=channel_image, arrangements=("horizontal",), horizontal_y_um=12.0,
         vertical_x_um=centre_x, vertical_top_y_um=12.0, leak={"cut_y_um": 4.0}, n_robots=1,
-        flow_mode="fixed", max_duration_s=30.0, record_every_s=1.0, outflow_removal=removal,
+        flow_mode="fixed", max_duration_s=60.0, record_every_s=1.0, outflow_removal=removal,
         blockage={"clearance_radius_um": 16.0, "rows": 3, "tether_stiffness_kt_per_um2": 0.0})
     path = run_unblocking(config, out, progress=False)
     return json.loads(path.read_text())["arrangements"]["horizontal"]

@@ -179,7 +179,7 @@ class UnblockingConfig:
 
 
 PRESETS = {
-    "tiny": {"plugs_per_arrangement": 1, "n_robots": 4, "settle_s": 0.2, "max_duration_s": 0.4,
+    "tiny": {"plugs_per_arrangement": 1, "n_robots": 4, "settle_s": 2.0, "max_duration_s": 0.4,
              "washout_s": 0.2,
              "flow_update_s": 0.2, "record_every_s": 0.2, "system": {"rbc_count": 0},
              "leak": {"flux_tolerance": 1e-3, "extrapolation_depth": 8}},
