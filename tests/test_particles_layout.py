@@ -303,6 +303,8 @@ _CUDA_SCRIPT = textwrap.dedent("""
     for layout in ("particle", "environment"):
         result = run("bed", layout, bed, calls=CALLS[:3], device="cuda")
         np.savez(sys.argv[3] + "/" + layout + ".npz", **result)
+    result = run("tethered", "particle", calls=CALLS[:3], device="cuda")
+    np.savez(sys.argv[3] + "/tethered.npz", **result)
 """)
 
 
@@ -323,3 +325,8 @@ def test_both_layouts_on_cuda_follow_the_cpu_environment_layout(bed_runs, defaul
         np.testing.assert_allclose(cuda["orientation_rad"], cpu["orientation_rad"][:3], rtol=0,
                                    atol=1e-5, err_msg=layout)
         np.testing.assert_array_equal(cuda["step"], cpu["step"][:3], layout)
+    tethered = dict(np.load(tmp_path / "tethered.npz"))  # the tether path on the GPU
+    reference = run("tethered", "environment", calls=CALLS[:3])
+    np.testing.assert_allclose(tethered["position_um"], reference["position_um"], rtol=0,
+                               atol=1e-4)
+    np.testing.assert_array_equal(tethered["_tethered"], reference["_tethered"])

@@ -113,12 +113,15 @@ def test_a_tether_holds_a_drift_below_its_strength_and_breaks_for_good_above(tai
     config = SystemConfig(n_blockages=1, tether_stiffness_kt_per_um2=stiffness)
     wanted = (0.5 if holds else 4.0) * _diffusion_um2_per_s(config) * stiffness
     engine, drift = _open_box_tether(128, stiffness, reach, wanted / 10.0)
-    engine.advance(None, 2500)  # 5 s: many relaxation times (1 / (D k) ~ 0.25 s)
-    offset = engine.position_unwrapped_um()[:, 0].numpy() - [20.0, 15.0]
+    engine.advance(None, 2500)  # 5 s: many relaxation times (1 / (D k) ~ 0.2 s)
     if holds:
+        offsets = []
+        for _ in range(40):  # 40 samples 0.4 s apart per env: sigma of the mean ~0.004 um
+            engine.advance(None, 200)
+            offsets.append(engine.position_um[:, 0, 0].numpy() - 20.0)
         assert engine.tethered_blockages().all()
         balance = drift / (_diffusion_um2_per_s(engine.config) * stiffness)
-        np.testing.assert_allclose(offset[:, 0].mean(), balance, rtol=0.05)
+        np.testing.assert_allclose(np.mean(offsets), balance, rtol=0.05)  # 0.025 um
     else:
         assert not engine.tethered_blockages().any()
         before = engine.position_um[:, 0, 0].numpy().copy()
@@ -126,3 +129,32 @@ def test_a_tether_holds_a_drift_below_its_strength_and_breaks_for_good_above(tai
         assert not engine.tethered_blockages().any()
         travelled = (engine.position_um[:, 0, 0].numpy() - before) % 40.0  # < 40 um in 1 s
         np.testing.assert_allclose(travelled.mean(), drift * 1.0, rtol=0.05)
+
+
+def test_a_tether_across_the_periodic_seam_takes_the_minimum_image(taichi_cpu) -> None:
+    config = SystemConfig(n_robots=0, rbc_count=0, n_blockages=1,
+                          tether_stiffness_kt_per_um2=20.0, tether_reach_um=1.0,
+                          open_box_width_um=40.0, open_box_height_um=30.0)
+    engine = ParticleEngine(config, None, None, None, 64)
+    engine.set_env_parameters(seed=torch.arange(64) + 5)
+    engine.set_blockage_start(np.array([[39.95, 29.95]]))  # at the corner of both seams
+    engine.reset()
+    engine.attach_tethers()
+    engine.advance(None, 500)  # 1 s: half the particles cross each seam, held all the same
+    assert engine.tethered_blockages().all()
+    x = engine.position_um[:, 0, 0].numpy()
+    assert (x < 1.0).any() and (x > 39.0).any()
+
+
+def test_tethers_are_released_by_a_reset_and_checked_when_attached(taichi_cpu) -> None:
+    engine, *_ = _blocked_engine(**TETHERS)
+    with pytest.raises(ValueError, match="n_blockages"):
+        engine.attach_tethers(torch.ones(5, dtype=torch.bool))
+    with pytest.raises(ValueError, match="n_blockages"):
+        engine.attach_tethers(torch.ones((3, 6), dtype=torch.bool))
+    engine.attach_tethers()
+    engine.reset(torch.tensor([1, 0]))
+    assert engine.tethered_blockages().tolist() == [[False] * 6, [True] * 6]
+    untethered, *_ = _blocked_engine()
+    with pytest.raises(ValueError, match="tether_stiffness_kt_per_um2"):
+        untethered.attach_tethers()

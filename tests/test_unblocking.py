@@ -210,8 +210,10 @@ def test_a_bonded_plug_without_robots_holds_together_and_in_place_in_the_resolve
         taichi_cpu, channel_image, tmp_path) -> None:
     from taichi_capillary.applications.unblocking import run_unblocking
 
+    # without tethers: the still fluid of its own seal is all that holds the plug here
     config = _tiny(channel_image, n_robots=0, settle_s=2.0, max_duration_s=6.0,
-                   flow_update_s=0.4, record_every_s=0.4)
+                   flow_update_s=0.4, record_every_s=0.4,
+                   blockage={"tether_stiffness_kt_per_um2": 0.0})
     path = run_unblocking(config, tmp_path, progress=False)
     result = json.loads(path.read_text())["arrangements"]["horizontal"]
     assert result["blocked_leak"]["total"] < 0.05  # the plug seals the only vessel
@@ -249,6 +251,7 @@ def test_the_fixed_flow_carries_a_plug_off_its_site_which_switches_everything_of
     # the run stops when the last site clears (robots switched off)
     assert result["robots_switched_off_s"] == pytest.approx(result["clearance_times_s"][0])
     assert result["duration_s"] == pytest.approx(result["clearance_times_s"][0])
+    assert result["washout_duration_s"] == pytest.approx(0.2)  # no tethers: the whole wash-out
     assert result["blocked_leak"]["total"] < 0.05
     # the source followed the plug as it was carried off (moved at least once, 1.5 um steps)
     assert result["source_moves"] >= 1

@@ -151,8 +151,8 @@ class _Arrangement:
         self.plug_of = np.concatenate([np.full(len(p), k) for k, p in enumerate(plugs)])
         self.blockage_initial = np.concatenate(plugs)
         self.anchored = np.ones(len(self.blockage_initial), dtype=bool)
-        """bool [n]: the blockage particles whose tether holds (without tethers: all), the
-        obstacles of the re-solved flow; a tether once broken stays broken
+        """bool [n]: the obstacles of the re-solved flow: the blockage particles whose tether
+        holds, or, without tethers, all; a tether once broken stays broken
         (``update_anchors``)."""
         self.loose_time_s = np.full(len(self.blockage_initial), np.nan)
         """Time each blockage particle's tether broke (NaN: it held throughout)."""
@@ -215,6 +215,8 @@ class _Arrangement:
 
     def blockage_positions(self) -> np.ndarray:
         """[n_alive, 2]: the blockage particles still in the bed, in their original order."""
+        if not self.alive.any():
+            return np.zeros((0, 2))
         return self.engine.position_um[0, self.slices["blockage"]].cpu().numpy().astype(float)
 
     def blockage_positions_all(self) -> np.ndarray:
@@ -224,6 +226,8 @@ class _Arrangement:
         return out
 
     def advance(self, actions: Any, n_steps: int) -> None:
+        if self.engine.n_particles == self.engine.n_blockages and not self.alive.any():
+            return  # nothing left in the bed (no robots, no RBCs, every blockage gone)
         self.engine.advance(actions, n_steps)
         self.particle_steps += n_steps * self.engine.n_particles
 
@@ -251,6 +255,8 @@ class _Arrangement:
         self.alive[alive_index[leaving]] = False
         old = self.engine
         start = old.n_particles - old.n_blockages
+        if start == 0 and not self.alive.any():
+            return True  # nothing left to simulate: the old engine stays, never advanced
         keep = torch.from_numpy(np.concatenate([np.arange(start),
                                                 start + np.flatnonzero(~leaving)]))
         state = old.state_dict()
@@ -362,7 +368,7 @@ class _Arrangement:
         """Mark the blockage particles whose tether broke since the last call as loose (the
         engine breaks a tether stretched beyond its reach, for good); True if any came
         loose."""
-        if not self.tethers_attached or self.engine.n_blockages == 0:
+        if not self.tethers_attached or not self.alive.any():
             return False
         index = np.flatnonzero(self.alive)
         holding = self.engine.tethered_blockages()[0].numpy()
@@ -392,14 +398,14 @@ class _Arrangement:
         a leaky plug would otherwise be dragged off its site before it adheres), then each
         blockage particle is tethered where it sits and the flow comes on."""
         config = self.config
-        every_flow = int(round(config.flow_update_s / config.decision_interval_s))
         self.engine.set_env_parameters(flow_scale=0.0)
-        for decision in range(int(round(config.settle_s / config.decision_interval_s))):
-            self.advance_decision(None, (decision + 1) % every_flow == 0)
+        for _ in range(int(round(config.settle_s / config.decision_interval_s))):
+            self.advance_decision(None, False)  # nothing feels the flow: no re-solves
         self.engine.set_env_parameters(flow_scale=config.flow_scale)
         if config.blockage.tether_stiffness_kt_per_um2 > 0 and self.engine.n_blockages:
             self.engine.attach_tethers()
             self.tethers_attached = True
+        self.update_flow()  # around the settled plugs
         self.blockage_settled = self.blockage_positions_all()
 
     def run(self, policy: Any, progress: bool, label: str) -> None:
@@ -445,6 +451,8 @@ class _Arrangement:
             self.advance_decision(None, decision % every_flow == 0)  # robots idle
             if decision % every_record == 0:
                 self.record()
+        if self.records["time_s"][-1] != self.time_s:
+            self.record()  # the state the restored leak is measured in
         self.washout_duration_s = self.time_s - self.robots_off_s
 
     def result(self) -> dict[str, Any]:
@@ -512,7 +520,8 @@ def write_arrangement(path: Path, state: _Arrangement, summary: dict[str, Any],
     (``time_s``, ``blockage_um`` [T, n, 2], ``robot_um`` [T, m, 2], ``active`` [T, K],
     ``source_um`` [T, K, 2], ``site_flux_ratio`` [T, K] (the flow part of the clearance
     rule), ``dynamics_leak_total``, ``mean_robot_distance_um``, ``anchored`` [T, n] (uint8:
-    the tether holds, so an obstacle of the re-solved flow)), ``blockage_loose_time_s`` [n]
+    an obstacle of the re-solved flow: the tether holds, or there are no tethers)),
+    ``blockage_loose_time_s`` [n]
     (when the tether broke; NaN: it held throughout); attrs ``dx_um``,
     ``sources_um`` and the provenance."""
     records = state.records

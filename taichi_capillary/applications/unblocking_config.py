@@ -167,6 +167,10 @@ class UnblockingConfig:
                 f"policy must be {HEURISTIC_POLICY!r} or the path of a member checkpoint "
                 f"(.pt), got {self.policy!r}")
         require(self.washout_s >= 0, "washout_s must be >= 0")
+        require(self.blockage.tether_stiffness_kt_per_um2 == 0 or self.settle_s >= 2.0,
+                f"settle_s must be >= 2 s with tethers (packed rows take ~1-2 s to reach their "
+                f"bonds' minimum, and a tether attached before that breaks by itself), got "
+                f"{self.settle_s}; or set blockage.tether_stiffness_kt_per_um2 = 0")
         for name, at_least in (("flow_update_s", 1), ("record_every_s", 1), ("settle_s", 0),
                                ("max_duration_s", 1), ("washout_s", 0)):
             require_whole_multiple(name, getattr(self, name), "decision interval",

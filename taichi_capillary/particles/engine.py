@@ -435,10 +435,12 @@ class ParticleEngine(EngineInputs):
     def reset(self, env_mask: Any | None = None) -> None:
         """Overlap-free random start for the selected envs (all if None); robots in the start
         region. Deterministic for the env's seed and reset count. The step counter continues, so
-        the noise after a reset never repeats earlier noise."""
+        the noise after a reset never repeats earlier noise. Tethers of the reset envs are
+        released (``attach_tethers`` anew)."""
         mask = self._env_mask(env_mask)
         cfg = self.config
         self._sensed_valid = False
+        self._tethered[mask.bool()] = 0
         first_fixed = self.n_particles
         if self._blockage_start is not None:
             first_fixed = self.n_particles - self.n_blockages

@@ -131,7 +131,8 @@ class EngineInputs:
 
     def attach_tethers(self, blockages: Any | None = None) -> None:
         """Tether blockage particles to where they are now (``SystemConfig``'s
-        ``tether_stiffness_kt_per_um2`` and ``tether_reach_um``; ``kernels.tether_force``).
+        ``tether_stiffness_kt_per_um2`` and ``tether_reach_um``; ``kernels.tether_force``). A
+        reset releases the tethers of the envs it resets: attach them again after it.
 
         Args:
             blockages: bool [n_blockages] or [E, n_blockages]: which blockage particles to
@@ -145,10 +146,10 @@ class EngineInputs:
                              "SystemConfig.tether_stiffness_kt_per_um2 > 0")
         chosen = torch.ones(self.n_blockages, dtype=torch.bool) if blockages is None else (
             torch.as_tensor(blockages, dtype=torch.bool).cpu())
-        chosen = chosen.expand(self.n_envs, self.n_blockages)
-        if chosen.shape != (self.n_envs, self.n_blockages):
+        if tuple(chosen.shape) not in ((self.n_blockages,), (self.n_envs, self.n_blockages)):
             raise ValueError(f"blockages must be [n_blockages] or [E, n_blockages] = "
                              f"[{self.n_envs}, {self.n_blockages}], got {tuple(chosen.shape)}")
+        chosen = chosen.expand(self.n_envs, self.n_blockages)
         first = self.n_particles - self.n_blockages
         self._anchor[:, first:] = self.position_um[:, first:]
         self._tethered.zero_()

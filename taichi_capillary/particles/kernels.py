@@ -231,15 +231,17 @@ def euler_maruyama_step(
 
 
 @ti.func
-def tether_force(e, i, x, y, anchor: F64_3, tethered: I32_2, stiffness, reach, height):
+def tether_force(e, i, x, y, anchor: F64_3, tethered: I32_2, stiffness, reach, width, height,
+                 periodic_x):
     """The tether of particle i of env e to ``anchor[e, i]``: (fx, fy) = -k (r - r0) in kT/µm
-    (minimum image in y) while ``tethered[e, i]`` and |r - r0| <= reach; a tether found
-    stretched beyond reach breaks for good (``tethered[e, i]`` = 0) and gives no force.
+    (minimum image in y, and in x where ``periodic_x``) while ``tethered[e, i]`` and
+    |r - r0| <= reach; a tether found stretched beyond reach breaks for good
+    (``tethered[e, i]`` = 0) and gives no force.
     Shared by both layouts (``particles.forces.tether_force_numpy`` is its NumPy twin)."""
     fx = ti.cast(0.0, ti.f32)
     fy = ti.cast(0.0, ti.f32)
     if tethered[e, i] != 0:
-        dx = ti.cast(x - anchor[e, i, 0], ti.f32)
+        dx = ti.cast(minimum_image_within(x - anchor[e, i, 0], width, periodic_x), ti.f32)
         dy = ti.cast(minimum_image_within(y - anchor[e, i, 1], height, 1), ti.f32)
         if dx * dx + dy * dy > reach * reach:
             tethered[e, i] = 0
@@ -322,7 +324,8 @@ def advance_environment(
             force_y = pair[2 * i + 1] + cached[4 * i + 1]
             if ti.static(tethers):
                 tx, ty = tether_force(e, i, position[e, i, 0], position[e, i, 1], anchor,
-                                      tethered, tether_stiffness, tether_reach, height)
+                                      tethered, tether_stiffness, tether_reach, width, height,
+                                      periodic_x)
                 force_x += tx
                 force_y += ty
             x, y, theta, capped = move_particle(

@@ -165,7 +165,7 @@ def update_particle(
     force_y = pair_y + lookup[e, i, 1]
     if ti.static(tethers):
         tx, ty = tether_force(e, i, source[e, i, 0], source[e, i, 1], anchor, tethered,
-                              tether_stiffness, tether_reach, height)
+                              tether_stiffness, tether_reach, width, height, periodic_x)
         force_x += tx
         force_y += ty
     x, y, theta, capped = move_particle(

@@ -353,7 +353,7 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
     if s.anchor is not None:
         from taichi_capillary.particles.forces import tether_force_numpy
 
-        offset_x = pos[..., 0] - s.anchor[..., 0]
+        offset_x = _minimum_image(pos[..., 0] - s.anchor[..., 0], s.width, s.periodic_x)
         offset_y = _minimum_image(pos[..., 1] - s.anchor[..., 1], s.height, True)
         tx, ty, tethered = tether_force_numpy(offset_x, offset_y, s.tethered, s.tether_stiffness,
                                               s.tether_reach)
