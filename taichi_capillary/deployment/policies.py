@@ -23,6 +23,9 @@ from taichi_capillary.envs.chemotaxis import ACTION_NAMES, Action
 
 OBSERVATION_DIM = 1
 """Size of one observation of the chemotaxis task."""
+PREFETCH_CALLS = 64
+"""Calls' worth of uniforms a ``LearnedPolicy`` on the CPU draws at once from each member's
+generator (one draw per member every ``PREFETCH_CALLS`` calls instead of one per call)."""
 NORMALISER_KEYS = ("count", "mean", "variance", "clip", "eps")
 """Keys of a checkpoint's ``observation_normaliser`` record (``rl.PopulationObservationNormaliser``
 statistics of one member, frozen)."""
@@ -107,6 +110,11 @@ class LearnedPolicy:
         self._mean = torch.tensor(shift, **options)[:, None, :]    # [M, 1, dim]
         self._scale = torch.tensor(scale, **options)[:, None, :]   # [M, 1, dim]
         self._clip = torch.tensor(clip, **options)[:, None, None]  # [M, 1, 1]
+        # uniforms drawn ahead from the members' CPU generators, [M, drawn], and how many of
+        # each row are used
+        self._prefetch = torch.device(device).type == "cpu"
+        self._uniforms: torch.Tensor | None = None
+        self._used = 0
 
     @property
     def members(self) -> int:
@@ -122,11 +130,45 @@ class LearnedPolicy:
         return torch.maximum(torch.minimum((member_obs - mean) / scale, clip), -clip)
 
     def __call__(self, observation: torch.Tensor) -> torch.Tensor:
+        """Actions [envs, robots] for observations [envs, robots, 1]: the actions
+        ``model.act`` samples (the actor's logits, Gumbel-max with the members' generators as
+        ``rl.sample_actions``), without the critic's values and the log-probabilities, which
+        deployment does not use."""
         envs, robots, _ = observation.shape
         member_obs = observation.reshape(self.members, self.repeats * robots, OBSERVATION_DIM)
-        with torch.no_grad():
-            actions, _, _ = self.model.act(self.normalise(member_obs), self.generators)
+        with torch.inference_mode():
+            logits = self.model.actor(self.normalise(member_obs))
+            uniforms = self._next_uniforms(tuple(logits.shape[1:]), logits.dtype)
+            tiny = torch.finfo(logits.dtype).tiny  # as rl.sample_actions, op for op
+            gumbel = -torch.log(-torch.log(uniforms.clamp_min(tiny)))
+            actions = torch.argmax(logits + gumbel, dim=-1)
         return actions.reshape(envs, robots)
+
+    def _next_uniforms(self, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+        """Uniforms [M, *shape], member m's the next ones of its generator: what
+        ``torch.rand(shape, generator=generators[m])`` gives now. On the CPU they come from
+        draws made ``PREFETCH_CALLS`` calls ahead: a CPU generator fills ``torch.rand``
+        serially, so its stream does not depend on how the draws are split."""
+        if not self._prefetch:
+            return torch.stack([torch.rand(shape, generator=g, dtype=dtype,
+                                           device=g.device) for g in self.generators])
+        count = math.prod(shape)
+        buffer = self._uniforms
+        if buffer is not None and buffer.dtype != dtype:
+            raise ValueError(f"the policy's observations changed dtype ({buffer.dtype} to "
+                             f"{dtype}) between calls; its generators' streams depend on it")
+        left = 0 if buffer is None else buffer.shape[1] - self._used
+        if left < count:
+            drawn = torch.stack([torch.rand(max(count - left, count * PREFETCH_CALLS),
+                                            generator=g, dtype=dtype)
+                                 for g in self.generators])
+            self._uniforms = (drawn if buffer is None or left == 0
+                              else torch.cat([buffer[:, self._used:], drawn], dim=1))
+            self._used = 0
+        uniforms = self._uniforms[:, self._used:self._used + count]
+        self._used += count
+        # contiguous, like the stacked draws: the elementwise ops then run the same loops
+        return uniforms.reshape(self.members, *shape).contiguous()
 
 
 def check_normaliser(record: Any, where: str) -> dict[str, Any] | None:

@@ -119,46 +119,97 @@ def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: De
     sense). ``member_parameters`` gives members their own robots (``radius_um``,
     ``speed_bl_per_s``, ``flow_scale``: one value per member; unset ones are the task's),
     e.g. the members of a mixed training population or the points of a model transfer."""
+    return deploy_policy_parts(policy, name, [members], scene, config, engine_factory,
+                               progress=progress, member_parameters=member_parameters)[0]
+
+
+def deploy_policy_parts(policy: Any, name: str, parts: Sequence[int], scene: Scene,
+                        config: DeployConfig, engine_factory: Any, progress: bool = True,
+                        member_parameters: dict[str, Sequence[float]] | None = None,
+                        ) -> list[dict[str, Any]]:
+    """Deploy the members of several parts together and return one result per part.
+
+    ``parts`` gives the members of each part (consecutive blocks of the ``sum(parts)``
+    members of ``policy`` and ``member_parameters``). All of them run in one engine, so one
+    kernel launch and one policy evaluation per decision serve every part; part p's result
+    (series, metrics, safety counters, the trajectories of its own first
+    ``config.trajectory_envs`` environments) is the result ``deploy_policy`` gives for that
+    part's members alone, bit for bit, whenever the policy's members act independently of
+    each other (``LearnedPolicy``: each member samples from its own generator)."""
     from tqdm import tqdm
 
+    parts = [int(p) for p in parts]
+    if not parts or min(parts) < 1:
+        raise ValueError(f"parts must be one or more positive member counts, got {parts}")
+    members = sum(parts)
     task = config.task.without_resets()
-    n_envs = members * config.repeats
+    repeats = config.repeats
+    n_envs = members * repeats
     env = ChemotaxisEnv(engine_factory(task, n_envs), task, scene.field)
     # Every member and every policy deployed with this config starts from the same R systems,
     # so that policies are compared on the same starts (paired comparison).
-    env.set_parameters(seeds=env_seeds(config.seed, config.repeats).repeat(members))
+    env.set_parameters(seeds=env_seeds(config.seed, repeats).repeat(members))
     settings = _member_settings(task, members, member_parameters)
     env.set_parameters(**{key: torch.tensor(values, dtype=torch.float64).repeat_interleave(
-        config.repeats) for key, values in settings.items()})
+        repeats) for key, values in settings.items()})
     observation, _ = env.reset()
     decisions = int(round(config.duration_s / task.decision_interval_s))
     every = int(round(config.record_every_s / task.decision_interval_s))
-    traj_envs = min(config.trajectory_envs, n_envs)
-    times, distances, trajectories = [0.0], [env.robot_distance_um().cpu().numpy()], []
-    trajectories.append(_robot_positions(env, traj_envs))
+    frames = decisions // every + 1
+    # environments of each part, and the ones whose trajectories are stored (the first
+    # trajectory_envs of each part)
+    starts = np.cumsum([0] + parts) * repeats
+    env_slices = [slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    stored = [np.arange(s.start, s.start + min(config.trajectory_envs, s.stop - s.start))
+              for s in env_slices]
+    stored_index = torch.as_tensor(np.concatenate(stored), dtype=torch.int64,
+                                   device=env.device)
+    stored_slices = np.cumsum([0] + [len(s) for s in stored])
+    # preallocated series, filled in place at each recording
+    time_s = np.zeros(frames, dtype=np.float64)
+    distance = np.empty((frames, n_envs, env.n_robots), dtype=np.float64)
+    trajectory = np.empty((frames, len(stored_index), env.n_robots, 2), dtype=np.float64)
+    _record_distances(env, env_slices, distance[0])
+    trajectory[0] = _robot_positions(env, stored_index)
     particle_every = (None if config.record_particles_every_s is None else
                       int(round(config.record_particles_every_s / task.decision_interval_s)))
-    particles = [_particle_frame(env, traj_envs, 0.0)] if particle_every else []
-    for step in tqdm(range(1, decisions + 1), disable=not progress, desc=f"deploy {name}",
-                     unit="decision", dynamic_ncols=True, mininterval=1.0):
-        observation, *_ = env.step(policy(observation))
-        if step % every == 0:
-            times.append(step * task.decision_interval_s)
-            distances.append(env.robot_distance_um().cpu().numpy())
-            trajectories.append(_robot_positions(env, traj_envs))
-        if particle_every and step % particle_every == 0:
-            particles.append(_particle_frame(env, traj_envs, step * task.decision_interval_s))
-    time_s = np.asarray(times)
-    distance = np.stack(distances)  # [frame, env, robot]
+    particles = [_particle_frame(env, stored_index, 0.0)] if particle_every else []
+    frame = 0
+    with torch.inference_mode():
+        for step in tqdm(range(1, decisions + 1), disable=not progress, desc=f"deploy {name}",
+                         unit="decision", dynamic_ncols=True, mininterval=1.0):
+            observation = env.step(policy(observation))[0]
+            if step % every == 0:
+                frame += 1
+                time_s[frame] = step * task.decision_interval_s
+                _record_distances(env, env_slices, distance[frame])
+                trajectory[frame] = _robot_positions(env, stored_index)
+            if particle_every and step % particle_every == 0:
+                particles.append(_particle_frame(env, stored_index,
+                                                 step * task.decision_interval_s))
     per_env = [deployment_metrics(time_s, distance[:, e], config.metrics) for e in range(n_envs)]
     for e, counters in enumerate(_env_counters(env)):
         per_env[e]["counters"] = counters
-    result = {"time_s": time_s, "distance_um": distance, "trajectory_um": np.stack(trajectories),
-              "metrics": per_env, "counters": _counters(env), "member_parameters": settings}
-    if particles:
-        result["particles"] = {key: np.stack([frame[key] for frame in particles])
-                               for key in particles[0]}
-    return result
+    particle_series = ({key: np.stack([f[key] for f in particles]) for key in particles[0]}
+                       if particles else {})
+    results = []
+    member_starts = np.cumsum([0] + parts)
+    for p, envs in enumerate(env_slices):
+        kept = slice(int(stored_slices[p]), int(stored_slices[p + 1]))
+        first, last = int(member_starts[p]), int(member_starts[p + 1])
+        result = {"time_s": time_s.copy(),
+                  "distance_um": np.ascontiguousarray(distance[:, envs]),
+                  "trajectory_um": np.ascontiguousarray(trajectory[:, kept]),
+                  "metrics": per_env[envs],
+                  "counters": _counters(env, envs),
+                  "member_parameters": {key: values[first:last]
+                                        for key, values in settings.items()}}
+        if particle_series:
+            result["particles"] = {key: values if values.ndim < 2 else
+                                   np.ascontiguousarray(values[:, kept])
+                                   for key, values in particle_series.items()}
+        results.append(result)
+    return results
 
 
 def _member_settings(task: ChemotaxisConfig, members: int,
@@ -186,26 +237,50 @@ def _env_counters(env: ChemotaxisEnv) -> list[dict[str, int]]:
     return [{k: int(v[e].sum()) for k, v in tensors.items()} for e in range(env.n_envs)]
 
 
-def _robot_positions(env: ChemotaxisEnv, n: int) -> np.ndarray:
-    """Robot positions [n envs, robots, 2] with y unwrapped."""
-    return env.engine.position_unwrapped_um()[:n, : env.n_robots].cpu().numpy()
+def robot_distances_um(env: ChemotaxisEnv, envs: slice) -> torch.Tensor:
+    """``env.robot_distance_um()`` of the environments ``envs`` only: the same operations on
+    tensors of that block's shape. Torch's vectorised ``hypot`` rounds some inputs differently
+    (last bit) from its scalar loop over the elements left over, so a block's distances are
+    bit for bit those of the block deployed alone only when computed on the block alone."""
+    position = env.engine.position_um[envs, : env.n_robots].to(torch.float64)
+    dx = position[..., None, 0] - env._sources[:, 0]
+    dy = position[..., None, 1] - env._sources[:, 1]
+    dy = dy - env.height_um * torch.round(dy / env.height_um)
+    return torch.hypot(dx, dy).amin(dim=-1)
 
 
-def _particle_frame(env: ChemotaxisEnv, n: int, time_s: float) -> dict[str, Any]:
-    """RBC positions [n envs, n_rbc, 2] (wrapped into the domain) and robot orientations
-    [n envs, robots] (rad) of the first ``n`` environments at ``time_s``."""
+def _record_distances(env: ChemotaxisEnv, env_slices: list[slice], out: np.ndarray) -> None:
+    """Distances [envs, robots] into ``out``, part by part (see ``robot_distances_um``)."""
+    if len(env_slices) == 1:
+        out[...] = env.robot_distance_um().cpu().numpy()
+        return
+    for envs in env_slices:
+        out[envs] = robot_distances_um(env, envs).cpu().numpy()
+
+
+def _robot_positions(env: ChemotaxisEnv, index: torch.Tensor) -> np.ndarray:
+    """Robot positions [len(index) envs, robots, 2] of the environments ``index``, y
+    unwrapped."""
+    return env.engine.position_unwrapped_um()[index, : env.n_robots].cpu().numpy()
+
+
+def _particle_frame(env: ChemotaxisEnv, index: torch.Tensor, time_s: float) -> dict[str, Any]:
+    """RBC positions [len(index) envs, n_rbc, 2] (wrapped into the domain) and robot
+    orientations [len(index) envs, robots] (rad) of the environments ``index`` at ``time_s``."""
     engine = env.engine
     return {"particle_time_s": np.float64(time_s),
-            "rbc_position_um": engine.position_um[:n, env.n_robots:].cpu().numpy().astype(
+            "rbc_position_um": engine.position_um[index, env.n_robots:].cpu().numpy().astype(
                 np.float32),
-            "robot_orientation_rad": engine.orientation_rad[:n, : env.n_robots].cpu().numpy()
-            .astype(np.float32)}
+            "robot_orientation_rad": engine.orientation_rad[index, : env.n_robots].cpu()
+            .numpy().astype(np.float32)}
 
 
-def _counters(env: ChemotaxisEnv) -> dict[str, Any]:
+def _counters(env: ChemotaxisEnv, envs: slice) -> dict[str, Any]:
+    """The engine's safety counters summed over the environments ``envs``."""
     counters = getattr(env.engine, "counters", {})
     counters = counters() if callable(counters) else counters
-    return {k: (v.sum().item() if torch.is_tensor(v) else v) for k, v in dict(counters).items()}
+    return {k: ((v[envs] if v.dim() >= 1 else v).sum().item() if torch.is_tensor(v) else v)
+            for k, v in dict(counters).items()}
 
 
 def summarise(per_env: list[dict[str, Any]], repeats: int) -> list[dict[str, Any]]:

@@ -3,7 +3,8 @@
 A shard's folder ``DIR/shards/shard_KKKK/`` is a ``RunFolder`` holding
 
     train/         an ordinary training run folder (resumable)
-    deploy/        batch_KKK/summary.json and deploy.h5 of the members' deployments
+    deploy/        batch_KKK/summary.json and deploy.h5 of the members' deployments (the
+                   batches deployed together in one engine, each written as if alone)
     progress.json  episodes done (read by the sweep's progress display)
     result.json    one record per member: point, replicate, seed, cumulative training reward,
                    deployment metrics and safety counters
@@ -19,13 +20,16 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from taichi_capillary.io import code_version
 from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.plan import SweepConfig
+
+if TYPE_CHECKING:  # imported where used: the deployment loads torch and Taichi
+    from taichi_capillary.deployment.runner import DeployConfig
 
 
 def shard_run(out: str | os.PathLike[str], index: int) -> RunFolder:
@@ -91,37 +95,77 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
 
 
 DEPLOY_BATCH_MEMBERS = 8
-"""Members deployed together; each batch is kept when done, so an interrupted shard repeats at
-most one batch of deployments. Members are independent of the batch they are deployed in
-(own action generator, environments seeded by the deployment seed), so the batch size does
-not change any result."""
+"""Members per deployment batch, the unit of the output (``deploy/batch_KKK/``): a batch is
+kept when done, and a complete batch is not deployed again. Members are independent of the
+batch they are deployed in (own action generator, environments seeded by the deployment
+seed), so the batch size does not change any result."""
 
 
 def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any, device: str,
-                   batch_members: int = DEPLOY_BATCH_MEMBERS) -> dict[str, Any]:
+                   batch_members: int = DEPLOY_BATCH_MEMBERS,
+                   engine_members: int | None = None) -> dict[str, Any]:
     """Deploy every member's best checkpoint of ``run`` at its own radius and speed, in batches
-    of ``batch_members`` (``out/batch_KKK/``); returns the merged per-member summaries."""
-    from taichi_capillary.deployment.runner import DeployConfig
-    from taichi_capillary.deployment.service import deploy_groups, learned_group
+    of ``batch_members`` (``out/batch_KKK/``); returns the merged per-member summaries.
 
+    The batches not complete yet are deployed together, in engines of at most
+    ``engine_members`` members (None: all of them in one engine, like the shard's training),
+    so one kernel launch and one policy evaluation per decision serve them all; each batch's
+    outputs are bit for bit those of deploying it alone. An interrupted shard deploys again
+    the batches that shared an engine with an unfinished one (``engine_members =
+    batch_members``: at most one batch, at the cost of more launches per simulated second)."""
+    from taichi_capillary.deployment.runner import DeployConfig
+
+    if batch_members < 1:
+        raise ValueError(f"batch_members must be at least 1, got {batch_members}")
+    if engine_members is not None and engine_members < 1:
+        raise ValueError(f"engine_members must be at least 1 or None, got {engine_members}")
     paths = RunFolder(run).require_checkpoints()
     config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
                           record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
                           task=sweep.task, trajectory_envs=0)
+    batches = [(out / f"batch_{index:03d}", paths[start:start + batch_members])
+               for index, start in enumerate(range(0, len(paths), batch_members))]
+    # a batch's summary is written last: a batch with one is complete
+    pending = [batch for batch in batches if not RunFolder(batch[0]).summary_path.exists()]
+    size = engine_members or len(paths)  # None: every pending batch in one engine
+    groups: list[list[tuple[Path, list[Path]]]] = []
+    for batch in pending:  # consecutive batches, never split
+        if groups and sum(len(b[1]) for b in groups[-1]) + len(batch[1]) <= size:
+            groups[-1].append(batch)
+        else:
+            groups.append([batch])
+    for group in groups:
+        _deploy_batches(group, sweep, config, scene, device)
     policies: dict[str, Any] = {}
-    for index, start in enumerate(range(0, len(paths), batch_members)):
-        folder = out / f"batch_{index:03d}"
-        summary_path = RunFolder(folder).summary_path  # written last: the batch is complete
-        if not summary_path.exists():
-            group, payloads = learned_group(paths[start:start + batch_members], repeats=1,
-                                            seed=sweep.seed, device=device)
-            tasks = [p["config"]["task"] for p in payloads]
-            group["member_parameters"] = {
-                name: [float(t[name]) for t in tasks]
-                for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
-            deploy_groups({"learned": group}, scene, config, device, folder, progress=False)
-        policies.update(json.loads(summary_path.read_text())["policies"])
+    for folder, _ in batches:
+        policies.update(json.loads(RunFolder(folder).summary_path.read_text())["policies"])
     return {"policies": policies}
+
+
+def _deploy_batches(batches: list[tuple[Path, list[Path]]], sweep: SweepConfig,
+                    config: DeployConfig, scene: Any, device: str) -> None:
+    """Deploy the members of ``batches`` ((folder, checkpoints) pairs) in one engine and write
+    each batch's outputs into its folder."""
+    from taichi_capillary.deployment.runner import deploy_policy_parts, write_outputs
+    from taichi_capillary.deployment.service import learned_group
+    from taichi_capillary.envs.factory import engine_factory
+
+    paths = [path for _, batch in batches for path in batch]
+    group, payloads = learned_group(paths, repeats=1, seed=sweep.seed, device=device)
+    tasks = [p["config"]["task"] for p in payloads]
+    parameters = {name: [float(t[name]) for t in tasks]
+                  for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
+    parts = [len(batch) for _, batch in batches]
+    results = deploy_policy_parts(group["policy"], "learned", parts, scene, config,
+                                  engine_factory(scene, device), progress=False,
+                                  member_parameters=parameters)
+    first = 0
+    for (folder, batch), result in zip(batches, results, strict=True):
+        members = slice(first, first + len(batch))
+        first += len(batch)
+        spec = {"names": group["names"][members], "provenance": group["provenance"][members],
+                "member_parameters": result["member_parameters"]}
+        write_outputs(folder, {"learned": result}, config, scene, {"learned": spec})
 
 
 def member_records(rows: list[dict[str, Any]], run: Path, deployment: dict[str, Any],
