@@ -24,6 +24,7 @@ Typical loop::
 from rl.networks import INITIALISATIONS, PopulationActorCritic, PopulationMLP
 from rl.normalisation import PopulationObservationNormaliser
 from rl.ppo import (
+    MATMUL_DTYPES,
     METRICS,
     PPOConfig,
     clip_grad_norm_per_member,
@@ -50,6 +51,7 @@ __all__ = [
     "ACTION_STREAM",
     "INITIALISATIONS",
     "INITIALISATION_STREAM",
+    "MATMUL_DTYPES",
     "METRICS",
     "SHUFFLE_STREAM",
     "PPOConfig",

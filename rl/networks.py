@@ -5,6 +5,12 @@ A population of P networks with the same architecture keeps each layer's weights
 ``torch.baddbmm`` per layer. Member k only ever touches slice k, so its outputs and gradients are
 those of a separate network (up to floating-point summation order inside the matrix product).
 
+The matrix products can run in a lower precision than the parameters (``forward(...,
+matmul_dtype=torch.bfloat16)``): weights, biases and activations are cast to that dtype layer by
+layer (bfloat16 products accumulate in float32 inside oneDNN/cuBLAS; each layer's output is
+rounded to bfloat16), the outputs are cast back, and gradients reach the parameters in their
+own dtype. ``rl.PPOConfig.matmul_dtype`` uses it for the update.
+
 Initialisation is per member and seeded by that member's own seed, so member k of a population
 equals a population of one built with the same seed, whatever P is and whichever device is used
 (weights are drawn on the CPU in float64, then cast and moved).
@@ -114,10 +120,18 @@ class PopulationMLP(nn.Module):
             weight[member].copy_(drawn.T)
             self.biases[index][member].zero_()
 
-    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, inputs: torch.Tensor, matmul_dtype: torch.dtype | None = None
+    ) -> torch.Tensor:
         """Evaluate all members: inputs [P, *batch, in] -> outputs [P, *batch, out].
 
         Member k sees only ``inputs[k]``. With ``squeeze_output`` the result is [P, *batch].
+
+        Args:
+            inputs: [P, *batch, in], in the parameters' dtype.
+            matmul_dtype: Dtype of the matrix products and of the hidden activations (e.g.
+                ``torch.bfloat16``); ``None`` = the parameters' dtype (exact path). The outputs
+                are in the parameters' dtype either way.
         """
         if inputs.dim() < 2 or inputs.shape[0] != self.population:
             raise ValueError(
@@ -134,14 +148,20 @@ class PopulationMLP(nn.Module):
                 f"inputs are {inputs.dtype} but the parameters are {self.weights[0].dtype}: "
                 "cast the observations (or build the model with that dtype)"
             )
+        compute_dtype = inputs.dtype if matmul_dtype is None else matmul_dtype
         batch_shape = inputs.shape[1:-1]
-        hidden = inputs.reshape(self.population, -1, self.layer_sizes[0])
+        hidden = inputs.reshape(self.population, -1, self.layer_sizes[0]).to(compute_dtype)
         last = len(self.weights) - 1
         for index, (weight, bias) in enumerate(zip(self.weights, self.biases, strict=True)):
-            hidden = torch.baddbmm(bias, hidden, weight)
+            # .to() is the identity when the dtype already matches (the default path)
+            hidden = torch.baddbmm(bias.to(compute_dtype), hidden, weight.to(compute_dtype))
             if index != last:
-                hidden = torch.relu(hidden)
-        outputs = hidden.reshape(self.population, *batch_shape, self.layer_sizes[-1])
+                # in place: baddbmm keeps its matrix inputs for backward, not its output, and
+                # ReLU's backward needs only its result; saves writing a fresh activation
+                hidden = torch.relu_(hidden)
+        outputs = hidden.to(inputs.dtype).reshape(
+            self.population, *batch_shape, self.layer_sizes[-1]
+        )
         return outputs.squeeze(-1) if self.squeeze_output else outputs
 
 

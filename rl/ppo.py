@@ -50,6 +50,9 @@ METRICS = (
 )
 """Names of the per-member metrics returned by :func:`ppo_update`."""
 
+MATMUL_DTYPES = ("float32", "bfloat16")
+"""Dtypes accepted by ``PPOConfig.matmul_dtype`` (names of ``torch`` dtypes)."""
+
 
 # ---------------------------------------------------------------------------------------------
 # 1. Configuration
@@ -104,6 +107,23 @@ class PPOConfig:
     """Per-member gradient clipping: if set, each member's gradient over all actor and critic
     parameters together is rescaled to L2 norm at most this (CleanRL: 0.5). None = off (the
     paper does not clip)."""
+    matmul_dtype: str | None = None
+    """Dtype of the actor's and critic's matrix products during the update, one of
+    :data:`MATMUL_DTYPES`: ``None`` = the parameters' own dtype (exact, the default; the same as
+    ``"float32"`` for the trainer's float32 networks), or ``"bfloat16"``: weights, biases and
+    hidden activations are rounded to bfloat16 in each forward and backward pass (products
+    accumulated in float32; AMX on recent x86 CPUs), while the parameters, Adam's state,
+    advantages, the loss and its reductions stay in the parameters' dtype. Acting always uses
+    the parameters' dtype. It changes the training numerics (relative error ~2^-8 per
+    rounding: losses agree to ~1e-3, gradients to a cosine > 0.9999, action probabilities of
+    trained policies to ~0.005), and stays reproducible bit for bit, at one or two threads
+    alike (``tests/test_rl_precision.py``, on the AMX CPU it was written on). Speed, one thread,
+    P = 30 (``benchmarks/ppo_update.py``): the trainer's 4 x 4 update 1.35x faster, 20 x 1
+    1.77x; in a population-24 or -30 training acting + update 1.14-1.23x, a whole episode
+    1.04-1.06x; slower for tiny populations (P = 2: learning 0.87x). Learning at the default
+    point, 300 episodes x 60 members (6 root seeds): mean training reward over episodes 50-300
+    -3.5 % +- 3.1 % against float32, not significant; longer trainings are not compared
+    (``benchmarks/ppo_precision_parity.py``). Hence not the default."""
 
     def __post_init__(self) -> None:
         positive = {"learning_rate": self.learning_rate, "adam_eps": self.adam_eps,
@@ -123,6 +143,11 @@ class PPOConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"PPOConfig.{name} must be an integer >= 1, got {value!r}")
+        if self.matmul_dtype is not None and self.matmul_dtype not in MATMUL_DTYPES:
+            raise ValueError(
+                f"PPOConfig.matmul_dtype must be None (the parameters' dtype) or one of "
+                f"{MATMUL_DTYPES}, got {self.matmul_dtype!r}"
+            )
         if self.max_grad_norm is not None and not self.max_grad_norm > 0:
             raise ValueError(
                 "PPOConfig.max_grad_norm must be positive or None (off), got "
@@ -318,7 +343,9 @@ def clip_grad_norm_per_member(
     grads = [p.grad for p in parameters if p.grad is not None]
     if not grads:
         raise ValueError("no gradients to clip: call backward() first")
-    squared = sum(g.pow(2).reshape(g.shape[0], -1).sum(dim=1) for g in grads)
+    # one fused pass per parameter (no squared temporary): ~2x cheaper than pow + sum
+    squared = sum(torch.linalg.vector_norm(g.reshape(g.shape[0], -1), dim=1).square()
+                  for g in grads)
     norms = squared.sqrt()
     if max_norm is not None:
         scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
@@ -398,6 +425,7 @@ def ppo_update(
         "returns": returns.reshape(population, samples),
     }
     members = torch.arange(population, device=rollout.actions.device).unsqueeze(1)
+    matmul_dtype = None if config.matmul_dtype is None else getattr(torch, config.matmul_dtype)
 
     sums = {name: torch.zeros_like(rollout.last_value[:, 0]) for name in METRICS}
     gradient_steps = 0
@@ -411,8 +439,8 @@ def ppo_update(
                 for index in torch.tensor_split(order, config.minibatches, dim=1)
             ]
         for minibatch in minibatches:
-            logits = model.actor(minibatch["observations"])
-            values = model.critic(minibatch["observations"])
+            logits = model.actor(minibatch["observations"], matmul_dtype=matmul_dtype)
+            values = model.critic(minibatch["observations"], matmul_dtype=matmul_dtype)
             log_probs, entropy = log_prob_and_entropy(logits, minibatch["actions"])
             minibatch_advantages = minibatch["advantages"]
             if config.normalize_advantages:

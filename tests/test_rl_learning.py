@@ -25,11 +25,18 @@ def single_torch_thread():
     torch.set_num_threads(threads)
 
 
-def test_four_armed_bernoulli_bandit_reaches_95_percent_best_arm():
-    """Arms pay 1 with probability (0.2, 0.5, 0.8, 0.3); after 40 updates of 8 x 10 pulls each,
-    every member picks the best arm (index 2) with probability >= 0.95."""
-    seeds, steps, batch = [0, 1, 2], 8, 10
-    config = PPOConfig()
+MATMUL_DTYPES = pytest.mark.parametrize("matmul_dtype", [None, "bfloat16"],
+                                        ids=["float32", "bfloat16_matmuls"])
+"""Float32 (the default) and bfloat16 matrix products in the update (``PPOConfig.matmul_dtype``)."""
+
+
+def bandit_best_arm_probability(
+    seeds: list[int], matmul_dtype: str | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Arms pay 1 with probability (0.2, 0.5, 0.8, 0.3); each member's probability of the best
+    arm (index 2) after 40 updates of 8 x 10 pulls each, and its entropy in the last update."""
+    steps, batch = 8, 10
+    config = PPOConfig(matmul_dtype=matmul_dtype)
     model = PopulationActorCritic(len(seeds), 1, 4, seeds=seeds)
     optimiser = make_optimiser(model, config)
     actions_rng = member_generators(seeds, ACTION_STREAM)
@@ -45,18 +52,36 @@ def test_four_armed_bernoulli_bandit_reaches_95_percent_best_arm():
             rollout.record(step, observations, actions, log_probs, values, rewards)
         rollout.record_last_value(model.critic(observations).detach())
         metrics = ppo_update(model, optimiser, rollout, config)
-    best = torch.softmax(model.actor(observations[:, :1]), dim=-1)[:, 0, 2]
+    best = torch.softmax(model.actor(observations[:, :1]), dim=-1)[:, 0, 2].detach()
+    return best, metrics["entropy"]
+
+
+def test_four_armed_bernoulli_bandit_reaches_95_percent_best_arm():
+    """Every member picks the best arm with probability >= 0.95 after 40 updates."""
+    best, entropy = bandit_best_arm_probability([0, 1, 2], None)
     assert (best >= 0.95).all(), best
-    assert (metrics["entropy"] < 0.5).all()
+    assert (entropy < 0.5).all()
 
 
-def test_eight_state_chain_learns_to_walk_right_at_optimal_rate():
+@pytest.mark.slow  # ~5 s per setting on a quiet 2-core machine, ~50 s under load
+@MATMUL_DTYPES
+def test_bandit_population_learns_alike_with_bfloat16_matmuls(matmul_dtype):
+    """A distribution-level check, the same for both settings: over 12 members the mean best-arm
+    probability after 40 updates is >= 0.95 and no member is below 0.8. (Member by member the
+    bar of the test above is too strict to compare settings: with float32, 7 of seeds 0-39 end
+    below 0.95 (min 0.907, mean 0.979); with bfloat16 matmuls 8 do (min 0.880, mean 0.972).)"""
+    best, _ = bandit_best_arm_probability(list(range(12)), matmul_dtype)
+    assert best.mean() >= 0.95 and (best >= 0.8).all(), best
+
+
+@MATMUL_DTYPES
+def test_eight_state_chain_learns_to_walk_right_at_optimal_rate(matmul_dtype):
     """States 0..7, actions left/right (walls at 0), reward 1 on reaching 7, which terminates and
     restarts at 0: the optimum is 1/7 reward per step, a random walk earns about 1/49. After 15
     updates of 21 steps x 10 walkers, every member goes right with probability >= 0.95 in every
     state and the last three updates earn >= 95 % of the optimum."""
     seeds, states, steps, batch = [0, 1, 2], 8, 21, 10
-    config = PPOConfig()
+    config = PPOConfig(matmul_dtype=matmul_dtype)
     model = PopulationActorCritic(len(seeds), states, 2, seeds=seeds)
     optimiser = make_optimiser(model, config)
     actions_rng = member_generators(seeds, ACTION_STREAM)
