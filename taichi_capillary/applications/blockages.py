@@ -92,9 +92,9 @@ class BlockageConfig:
     k = 20 kT/µm² puts a plug's thermal wander at ~0.1 µm and holds up to k x reach = 20 kT/µm
     per particle, 160 for a plug of 8: far above the stream's drag, 4.2 kT/µm per particle at
     the mean free speed, but below the swim force of three robots of 1.8 µm at 2.5 bl/s,
-    63 kT/µm each. Measured on the default bed, quick preset: without robots no tether broke in
-    300 s; with 20 robots all broke within 20-66 s). 0: no tethers (a plug is then held only
-    by the still fluid of its own seal)."""
+    63 kT/µm each. Measured on the default bed, quick preset, 3 seeds: without robots no tether
+    broke in 300 s; with 20 robots the first broke 12-36 s after they started, and all of
+    them broke). 0: no tethers (a plug is then held only by the still fluid of its own seal)."""
     tether_reach_um: float = 1.0
     """A tether stretched beyond this breaks for good (``SystemConfig.tether_reach_um``). A
     particle whose tether broke is loose debris (``tether_rule``): where the flow is
