@@ -68,11 +68,13 @@ class PPOConfig:
     which needs no shuffling (so no generator). (``taichi_capillary.training.TrainConfig`` picks
     4 x 4 instead, for the cost below; see its ``ppo`` field.) The price of 20 x 1, measured by
     ``benchmarks/ppo_update.py`` for P = 30 on one CPU thread
-    (busy shared machine, CPU time): ~1.1 s per update (20 steps of ~54 ms; the batched matrix
-    products are compute-bound, so it is only ~2x cheaper than 30 separate updates), i.e. ~3
-    CPU-hours per 10,000 episodes for 30 members (~6 CPU-minutes per member). ``epochs=4,
-    minibatches=4`` (CleanRL) costs ~0.28 s (~4x less, 4x cheaper than separate updates) and is
-    the setting to choose when the update dominates; it changes the training, so record it.
+    (CPU time, 2026-12-16, ``--sections precision``): ~0.9 s per update (20 steps of ~45 ms;
+    the batched matrix products are compute-bound, so it is only ~2x cheaper than 30 separate
+    updates), i.e. ~2.5 CPU-hours per 10,000 episodes for 30 members (~5 CPU-minutes per
+    member). ``epochs=4, minibatches=4`` (CleanRL) costs ~0.21 s (~4x less) and is the setting
+    to choose when the update dominates; it changes the training, so record it.
+    ``matmul_dtype="bfloat16"`` makes them 1.77x / 1.34x cheaper again (learning parity shown
+    only over 300 episodes, so float32 stays the default).
     """
 
     learning_rate: float = 0.002
