@@ -23,8 +23,8 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-PARTS = (("engine (advance)", "engine.py:advance"), ("environment step", ":step"),
-         ("policy acting", ":act"), ("PPO update", "ppo.py:ppo_update"),
+PARTS = (("engine (advance)", "engine.py:advance"), ("environment step", "chemotaxis.py:step"),
+         ("policy acting", "networks.py:act"), ("PPO update", "ppo.py:ppo_update"),
          ("whole episode", ":run_episode"))
 
 

@@ -49,7 +49,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from lbm.lattice import VELOCITY_X, VELOCITY_Y, WEIGHTS
-from lbm.resolve import _neighbour_mean_density, periodic_components
+from lbm.resolve import _neighbour_mean_density, periodic_components, transfer_populations
 
 SOUND_SPEED_SQUARED = 1.0 / 3.0
 """c_s^2 of D2Q9 in lattice units: p = c_s^2 rho."""
@@ -164,7 +164,6 @@ class DarcyNetwork:
 
     def __init__(self, mask: np.ndarray, conductance: np.ndarray, force_lu: float) -> None:
         self.fluid = np.asarray(mask) != 0
-        ny, nx = self.fluid.shape
         self.index = np.full(self.fluid.shape, -1, dtype=np.int64)
         self.n = int(self.fluid.sum())
         self.index[self.fluid] = np.arange(self.n)
@@ -292,8 +291,6 @@ def pressure_start(populations: np.ndarray, old: DarcyNetwork, new: DarcyNetwork
     ``old``'s mask) carried over by ``lbm.resolve.transfer_populations`` plus the Darcy change
     ``pressure_change(old, new)`` as an equilibrium change. Every connected fluid region keeps
     the mass of a solve from rest."""
-    from lbm.resolve import transfer_populations
-
     out = transfer_populations(populations, old.fluid, new.fluid)
     delta_rho, delta_u = pressure_change(old, new)
     return out + np.where(new.fluid[None], equilibrium_change(delta_rho, delta_u), 0.0)
@@ -314,10 +311,10 @@ def correct_running(lattice, networks: list[DarcyNetwork], settings: PressureSta
         lattice.advance(settings.relax_steps)
         before = lattice.populations().sum(axis=0)
         lattice.advance(settings.rate_window_steps)
-        after = lattice.populations().sum(axis=0)
+        state = lattice.populations()
+        after = state.sum(axis=0)
         steps += settings.relax_steps + settings.rate_window_steps
         rate = (after - before) / settings.rate_window_steps
-        state = lattice.populations()
         for net, c, at in zip(networks, cells, order, strict=True):
             per_cell = np.empty(net.n)
             per_cell[at] = rate[c]

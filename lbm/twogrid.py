@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from lbm.config import SolverConfig
-from lbm.lattice import VELOCITY_X, VELOCITY_Y, WEIGHTS
+from lbm.pressure_start import equilibrium_change
 from lbm.resolve import resolve_steady_batch, transfer_populations
 from lbm.solver import ProgressCallback, SteadyFlow, solve_steady_batch
 
@@ -80,10 +80,7 @@ def two_grid_start(previous: SteadyFlow, coarse_previous: SteadyFlow,
         drho = np.where(both, coarse.density - coarse_previous.density, 0.0) * factor
         du, drho = _prolongate(du, factor), _prolongate(drho, factor)
         fluid = (previous.mask != 0)
-        change = np.empty_like(base)
-        for q in range(9):
-            cu = VELOCITY_X[q] * du[..., 0] + VELOCITY_Y[q] * du[..., 1]
-            change[q] = WEIGHTS[q] * (drho + 3.0 * cu)
+        change = equilibrium_change(drho, du).astype(base.dtype, copy=False)
         start = base + np.where(fluid[None], change, 0.0)
         starts.append(transfer_populations(start, previous.mask, mask))
     return np.stack(starts)

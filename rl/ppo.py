@@ -117,9 +117,10 @@ class PPOConfig:
     accumulated in float32; AMX on recent x86 CPUs), while the parameters, Adam's state,
     advantages, the loss and its reductions stay in the parameters' dtype. Acting always uses
     the parameters' dtype. It changes the training numerics (relative error ~2^-8 per
-    rounding: losses agree to ~1e-3, gradients to a cosine > 0.9999, action probabilities of
-    trained policies to ~0.005), and stays reproducible bit for bit, at one or two threads
-    alike (``tests/test_rl_precision.py``, on the AMX CPU it was written on). Speed, one thread,
+    rounding: measured, losses within 4e-5, gradients at a cosine >= 0.99993, action
+    probabilities of trained policies within ~0.005; ``tests/test_rl_precision.py`` asserts
+    2e-4 and 0.9995), and stays reproducible bit for bit, at one or two threads alike (tested
+    there, on the AMX CPU it was written on). Speed, one thread,
     P = 30 (``benchmarks/ppo_update.py``): the trainer's 4 x 4 update 1.35x faster, 20 x 1
     1.77x; in a population-24 or -30 training acting + update 1.14-1.23x, a whole episode
     1.04-1.06x; slower for tiny populations (P = 2: learning 0.87x). Learning at the default

@@ -77,10 +77,9 @@ def main(argv: list[str] | None = None) -> int:
         times = ", ".join("-" if t is None else f"{t:.1f}" for t in result["clearance_times_s"])
         print(f"{name:<12} {result['free_leak']['total']:6.3f} "
               f"{result['blocked_leak']['total']:8.3f} {result['restored_leak']['total']:9.3f} "
-              f"{str(result['cleared']):>8} {result.get('blockage_removed_at_outflow', 0):4d} "
-              f"{result.get('blockage_loose_in_bed_at_end', 0):5d} "
-              f"{result.get('washout_duration_s', float('nan')):6.1f} "
-              f"{result.get('caps_per_particle_step', float('nan')):9.2e}  {times}")
+              f"{str(result['cleared']):>8} {result['blockage_removed_at_outflow']:4d} "
+              f"{result['blockage_loose_in_bed_at_end']:5d} {result['washout_duration_s']:6.1f} "
+              f"{result['caps_per_particle_step']:9.2e}  {times}")
     print("out: blockage particles carried out through the outflow (removed); loose: particles "
           "whose tether broke still in the bed; wash s: the wash-out's length")
     print(f"wrote {path}")

@@ -147,7 +147,7 @@ def load_movie_data(folder: str | Path, group: str | None = None,
         distance = g["distance_um"][:, environment]
         config = json.loads(handle.attrs["config"]) if "config" in handle.attrs else {}
         task = config.get("task", {})
-        radius = (float(g["radius_um"][min(environment // _repeats(handle),
+        radius = (float(g["radius_um"][min(environment // max(1, int(config.get("repeats", 1))),
                                             len(g["radius_um"]) - 1)])
                   if "radius_um" in g else _task_radius_um(task))
         recorded = "rbc_position_um" in g
@@ -189,11 +189,6 @@ def _task_radius_um(task: dict[str, Any]) -> float:
     from taichi_capillary.envs.chemotaxis import ChemotaxisConfig  # torch: only when needed
 
     return float(ChemotaxisConfig.radius_um)
-
-
-def _repeats(handle: h5py.File) -> int:
-    config = json.loads(handle.attrs["config"]) if "config" in handle.attrs else {}
-    return max(1, int(config.get("repeats", 1)))
 
 
 def frame_indices(available: int, fps: int, seconds: float) -> np.ndarray:

@@ -91,7 +91,6 @@ def test_each_part_is_its_members_deployed_alone(default_scene, taichi_cpu, tmp_
 
 
 def test_block_distances_are_the_environments_distances(default_scene, taichi_cpu) -> None:
-    from taichi_capillary.deployment.runner import robot_distances_um
     from taichi_capillary.envs.factory import make_env
 
     env = make_env(default_scene, TASK, 7, "cpu")
@@ -99,13 +98,20 @@ def test_block_distances_are_the_environments_distances(default_scene, taichi_cp
     actions = torch.Generator().manual_seed(2)
     for _ in range(20):
         env.step(torch.randint(0, 4, (7, TASK.n_robots), generator=actions))
-    # the same operations as ChemotaxisEnv.robot_distance_um: bit for bit on all of them
     whole = env.robot_distance_um()
-    torch.testing.assert_close(robot_distances_um(env, slice(0, 7)), whole, rtol=0, atol=0)
+    # all environments as one block: bit for bit the default
+    torch.testing.assert_close(env.robot_distance_um(slice(0, 7)), whole, rtol=0, atol=0)
     # and a block holds the block's distances (to the last bit where the batch shape does
     # not change torch's loops, within one rounding everywhere)
-    torch.testing.assert_close(robot_distances_um(env, slice(2, 5)), whole[2:5], rtol=1e-15,
+    torch.testing.assert_close(env.robot_distance_um(slice(2, 5)), whole[2:5], rtol=1e-15,
                                atol=0)
+    sources = env._sources.numpy()
+    position = env.engine.position_um[2:5, : env.n_robots].numpy()
+    dy = position[..., None, 1] - sources[:, 1]
+    dy -= env.height_um * np.round(dy / env.height_um)
+    reference = np.hypot(position[..., None, 0] - sources[:, 0], dy).min(axis=-1)
+    np.testing.assert_allclose(env.robot_distance_um(slice(2, 5)).numpy(), reference,
+                               rtol=1e-14)
 
 
 def test_parts_must_be_positive(default_scene, taichi_cpu) -> None:

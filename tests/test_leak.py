@@ -7,6 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from taichi_capillary.applications.leak import LEAK_STARTS
+from taichi_capillary.config import ConfigError
+
 DX_UM = 0.75
 DEPTH_UM = 7.94
 
@@ -72,8 +75,11 @@ def test_both_warm_starts_give_the_same_leak(solver):
         assert abs(a.total - b.total) < 4 * solver.config.flux_tolerance, (a.total, b.total)
         np.testing.assert_allclose(a.branches, b.branches, rtol=0,
                                    atol=4 * solver.config.flux_tolerance)
-    with pytest.raises(Exception, match="start must be one of"):
+    with pytest.raises(ConfigError, match="start must be one of"):
         _solver(start="rest")
+    from lbm.resolve import START_MODES
+
+    assert LEAK_STARTS == START_MODES  # the config's copy of the solver's start modes
 
 
 def test_adding_discs_to_an_arrangement_never_raises_the_leak(solver):

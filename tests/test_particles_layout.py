@@ -274,8 +274,9 @@ def test_layouts_are_bit_identical_without_fast_math(default_flow, tmp_path):
     assert runs["overflow:environment:-"]["_counters"][-1][:, 3].sum() > 0  # lists overflowed
     tethered = runs["tethered:environment:-"]["_tethered"]
     assert tethered[0][:, -6:].all() and 0 < tethered[-1][:, -6:].sum() < 12  # some broke
-    np.testing.assert_array_equal(runs["tethered:particle:3"]["position_um"],
-                                  runs["tethered:environment:-"]["position_um"])
+    for key, value in runs["tethered:particle:3"].items():  # switched after 3 calls
+        np.testing.assert_array_equal(value, runs["tethered:environment:-"][key],
+                                      f"tethered:particle:3: {key}")
     for name in cases:
         env = runs[f"{name}:environment:-"]
         _check_exercised(env, pushbacks=name not in ("open box", "overflow"))

@@ -133,8 +133,10 @@ def test_a_tether_holds_a_drift_below_its_strength_and_breaks_for_good_above(tai
 
 def test_a_tether_across_the_periodic_seam_takes_the_minimum_image(taichi_cpu) -> None:
     config = SystemConfig(n_robots=0, rbc_count=0, n_blockages=1,
-                          tether_stiffness_kt_per_um2=20.0, tether_reach_um=1.0,
+                          tether_stiffness_kt_per_um2=20.0, tether_reach_um=2.0,
                           open_box_width_um=40.0, open_box_height_um=30.0)
+    # reach 2 um = 9 sigma of the thermal spread sqrt(kT / k) = 0.22 um (at 1 um, 4.5 sigma, a
+    # tether broke in 11 of 50 seed sets); without the minimum image |dx| ~ 40 um breaks them all
     engine = ParticleEngine(config, None, None, None, 64)
     engine.set_env_parameters(seed=torch.arange(64) + 5)
     engine.set_blockage_start(np.array([[39.95, 29.95]]))  # at the corner of both seams
@@ -155,6 +157,11 @@ def test_tethers_are_released_by_a_reset_and_checked_when_attached(taichi_cpu) -
     engine.attach_tethers()
     engine.reset(torch.tensor([1, 0]))
     assert engine.tethered_blockages().tolist() == [[False] * 6, [True] * 6]
+    anchors = engine._anchor.clone()
+    engine.position_um[1, -6:] += 0.1  # env 1 drifted: re-attaching env 0 must not move its anchors
+    engine.attach_tethers(torch.tensor([True] * 5 + [False]), env_mask=torch.tensor([1, 0]))
+    assert engine.tethered_blockages().tolist() == [[True] * 5 + [False], [True] * 6]
+    np.testing.assert_array_equal(engine._anchor[1].numpy(), anchors[1].numpy())
     untethered, *_ = _blocked_engine()
     with pytest.raises(ValueError, match="tether_stiffness_kt_per_um2"):
         untethered.attach_tethers()

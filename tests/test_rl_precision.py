@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from test_rl_population import single_torch_thread  # noqa: F401  (autouse fixture)
 
 from rl import (
     MATMUL_DTYPES,
@@ -23,15 +24,6 @@ from rl import (
 
 # the trainer's sizes: 128-wide layers, 100 samples per member and minibatch, 4 actions
 POPULATION, SAMPLES, ACTIONS = 3, 100, 4
-
-
-@pytest.fixture(autouse=True)
-def single_torch_thread():
-    """One thread unless a test sets another (immune to a busy second core)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def fixed_batch(seed: int = 0) -> dict[str, torch.Tensor]:
@@ -80,11 +72,12 @@ def test_bfloat16_loss_is_close_to_float32_and_gradients_point_the_same_way():
     loss32, gradient32 = loss_and_gradients(model, batch, None)
     loss16, gradient16 = loss_and_gradients(model, batch, torch.bfloat16)
     # bfloat16 keeps 8 significant bits: a few parts in 1,000 on the loss
-    torch.testing.assert_close(loss16, loss32, rtol=1e-2, atol=1e-3)
+    # (measured: loss within 4e-5, cosine >= 0.99993, norm ratio within 0.002)
+    torch.testing.assert_close(loss16, loss32, rtol=0, atol=2e-4)
     cosine = torch.nn.functional.cosine_similarity(gradient16, gradient32, dim=1)
-    assert (cosine > 0.99).all(), cosine
+    assert (cosine > 0.9995).all(), cosine
     ratio = gradient16.norm(dim=1) / gradient32.norm(dim=1)
-    assert ((ratio - 1).abs() < 0.02).all(), ratio
+    assert ((ratio - 1).abs() < 0.01).all(), ratio
     assert not torch.equal(gradient16, gradient32)  # the option does change the arithmetic
     assert all(p.grad.dtype == torch.float32 for p in model.parameters())
 
@@ -97,7 +90,7 @@ def test_bfloat16_forward_outputs_are_float32_and_close():
         rounded = network(observations, matmul_dtype=torch.bfloat16)
         assert rounded.dtype == torch.float32 and rounded.shape == exact.shape
         scale = exact.abs().max()
-        assert (rounded - exact).abs().max() < 2e-2 * scale
+        assert (rounded - exact).abs().max() < 1e-2 * scale  # measured <= 4.4e-3
 
 
 def test_default_forward_is_the_plain_layer_by_layer_computation_bit_for_bit():
@@ -120,9 +113,11 @@ def test_default_forward_is_the_plain_layer_by_layer_computation_bit_for_bit():
             assert torch.equal(gradient, plain_gradient)
 
 
-def train_bfloat16(seeds: list[int], updates: int = 2) -> dict[str, torch.Tensor]:
-    """``updates`` bfloat16 PPO updates at the trainer's sizes (400 samples per member)."""
-    config = PPOConfig(epochs=2, minibatches=4, max_grad_norm=0.5, matmul_dtype="bfloat16")
+def train_bfloat16(seeds: list[int], updates: int = 2,
+                   matmul_dtype: str | None = "bfloat16") -> dict[str, torch.Tensor]:
+    """``updates`` PPO updates at the trainer's sizes (400 samples per member), in bfloat16
+    unless ``matmul_dtype`` says otherwise."""
+    config = PPOConfig(epochs=2, minibatches=4, max_grad_norm=0.5, matmul_dtype=matmul_dtype)
     generator = torch.Generator().manual_seed(5)
     shape = (len(seeds), 40, 10)
     observations = torch.randn(*shape, 1, generator=generator)
@@ -162,11 +157,11 @@ def test_bfloat16_training_is_bitwise_reproducible_with_one_or_two_threads():
 
 
 def test_float32_matmul_dtype_is_the_default_path_bit_for_bit():
-    model = trained_model()
-    observations = fixed_batch()["observations"]
-    for network in (model.actor, model.critic):
-        assert torch.equal(network(observations, matmul_dtype=torch.float32),
-                           network(observations))
+    """``matmul_dtype="float32"`` through ``ppo_update`` trains exactly as the default."""
+    named = train_bfloat16([3, 7], matmul_dtype="float32")
+    default = train_bfloat16([3, 7], matmul_dtype=None)
+    for name, value in default.items():
+        assert torch.equal(named[name], value), name
 
 
 def test_matmul_dtype_is_validated_and_defaults_to_the_parameters_dtype():

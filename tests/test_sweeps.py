@@ -187,8 +187,9 @@ def test_deployment_batches_do_not_change_member_results(taichi_cpu, default_sce
     folder = shard_folder(out, 0)
     together = deploy_members(sweep, folder / "train", tmp_path / "together", default_scene,
                               "cpu", batch_members=2)
+    # separate engines, one member each (by default unfinished batches share one engine)
     alone = deploy_members(sweep, folder / "train", tmp_path / "alone", default_scene, "cpu",
-                           batch_members=1)
+                           batch_members=1, engine_members=1)
     assert len(list((tmp_path / "alone").glob("batch_*"))) == 2
     assert together["policies"] == alone["policies"]
     assert together["policies"]["member_000"]["radius_um"] == sweep.radii_um[0]

@@ -9,8 +9,7 @@ import json
 import h5py
 import numpy as np
 import pytest
-
-from tests.test_unblocking import CHANNEL, DX, _channel_mask
+from test_unblocking import _channel_mask, _tiny
 
 
 def test_a_plug_pressed_by_robots_integrates_without_caps_at_the_unblocking_dt(
@@ -41,18 +40,16 @@ def channel_image(tmp_path_factory) -> str:
 
 
 def _carried_off(channel_image: str, out, removal: bool) -> dict:
-    from taichi_capillary.applications.unblocking import run_unblocking, unblocking_preset
+    from taichi_capillary.applications.unblocking import run_unblocking
 
-    centre_x = 0.5 * (CHANNEL[0] + CHANNEL[1]) * DX
     # the site at y = 12 um of a 47.6 um periodic channel: every point between the site and the
     # outflow at y = 0 lies within the clearance radius of 16 um, so with the particles carried
     # down, the site clears only by their removal; no tethers, so the fixed flow carries the
     # plug off by itself
-    config = unblocking_preset(
-        "tiny", geometry=channel_image, arrangements=("horizontal",), horizontal_y_um=12.0,
-        vertical_x_um=centre_x, vertical_top_y_um=12.0, leak={"cut_y_um": 4.0}, n_robots=1,
-        flow_mode="fixed", max_duration_s=60.0, record_every_s=1.0, outflow_removal=removal,
-        blockage={"clearance_radius_um": 16.0, "rows": 3, "tether_stiffness_kt_per_um2": 0.0})
+    config = _tiny(channel_image, n_robots=1, flow_mode="fixed", max_duration_s=60.0,
+                   record_every_s=1.0, outflow_removal=removal,
+                   blockage={"clearance_radius_um": 16.0, "rows": 3,
+                             "tether_stiffness_kt_per_um2": 0.0})
     path = run_unblocking(config, out, progress=False)
     return json.loads(path.read_text())["arrangements"]["horizontal"]
 

@@ -45,6 +45,7 @@ from scipy import ndimage
 from taichi_capillary.applications.sources import vessel_centre_sources
 from taichi_capillary.config import require
 from taichi_capillary.geometry import Geometry, GeometryError, vessel_runs
+from taichi_capillary.grid import minimum_image_along
 
 ARRANGEMENTS = ("vertical", "horizontal")
 OBSTACLE_VELOCITIES = ("particle", "group")
@@ -224,7 +225,7 @@ def _drop_overlaps(centres: np.ndarray, min_distance_um: float, height_um: float
 
 def _periodic_distance(a: np.ndarray, b: np.ndarray, height_um: float) -> float:
     dy = a[1] - b[1]
-    dy -= height_um * round(dy / height_um)
+    dy = minimum_image_along(dy, height_um)
     return math.hypot(a[0] - b[0], dy)
 
 
@@ -238,7 +239,7 @@ def cleared_sites(blockage_um: np.ndarray, sites_um: np.ndarray, clearance_radiu
         return np.ones(len(sites), dtype=bool)
     dx = particles[:, None, 0] - sites[None, :, 0]
     dy = particles[:, None, 1] - sites[None, :, 1]
-    dy -= height_um * np.round(dy / height_um)
+    dy = minimum_image_along(dy, height_um)
     return ~(np.hypot(dx, dy) < clearance_radius_um).any(axis=0)
 
 
@@ -358,7 +359,7 @@ def particle_shell_flow(velocity: np.ndarray, geometry_mask: np.ndarray, flow_ma
     best = np.full(len(j), np.inf)
     for k, (x, y) in enumerate(centres):
         dy = py - y
-        dy -= height * np.round(dy / height)
+        dy = minimum_image_along(dy, height)
         distance = (px - x) ** 2 + dy ** 2
         closer = distance < best
         best[closer] = distance[closer]

@@ -30,6 +30,10 @@ from taichi_capillary.config import require, to_dict
 from taichi_capillary.geometry.measurements import fluid_runs
 from taichi_capillary.grid import Grid
 
+LEAK_STARTS = ("populations", "pressure")
+"""``lbm.resolve.START_MODES``, repeated here so that building a LeakConfig does not import the
+LB solver (and Taichi); a test checks the two agree."""
+
 RASTER_RULE = ("solid disc per particle: a cell is solid when its centre lies within the "
                "particle radius of the particle centre (minimum image in y), and the cell "
                "containing the centre is always solid; full walls with half-way bounce-back")
@@ -73,10 +77,8 @@ class LeakConfig:
                 f"max_steps must be an integer >= 100, got {self.max_steps!r}")
         require(isinstance(self.batch_size, int) and self.batch_size >= 1,
                 f"batch_size must be a positive integer, got {self.batch_size!r}")
-        from lbm.resolve import START_MODES
-
-        require(self.start in START_MODES,
-                f"start must be one of {START_MODES}, got {self.start!r}")
+        require(self.start in LEAK_STARTS,
+                f"start must be one of {LEAK_STARTS}, got {self.start!r}")
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ of the engine's kernels.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,6 +63,10 @@ class PressedPlugConfig:
         require(self.samples >= 1, "samples must be >= 1")
 
 
+SLIT_ROWS = (10, 16)
+"""Rows of cells [first, end) of the narrowed slit the plug rests on."""
+
+
 def _geometry(config: PressedPlugConfig) -> Any:
     from taichi_capillary.geometry import DEFAULT_DX_UM, Geometry
 
@@ -76,16 +79,16 @@ def _geometry(config: PressedPlugConfig) -> Any:
     mask = np.zeros((ny, nx), dtype=np.uint8)
     mask[:, left:left + cells] = 1
     middle = left + cells // 2
-    mask[10:16, left:left + cells] = 0
-    mask[10:16, middle - slit // 2:middle - slit // 2 + slit] = 1
+    first, end = SLIT_ROWS
+    mask[first:end, left:left + cells] = 0
+    mask[first:end, middle - slit // 2:middle - slit // 2 + slit] = 1
     return Geometry(mask, dx, "pressed-plug")
 
 
 def pressed_plug(config: PressedPlugConfig, device: str = "cpu") -> dict[str, Any]:
     """Run the scene; returns ``caps_per_particle_step``, ``caps``, ``steps``,
     ``bond_energy_kt_per_particle`` (mean over the samples), ``bond_distance_um`` (mean
-    distance of bonded pairs, r < 1.1 x 2a), ``plug_particles``, ``n_robots``, ``dt_s`` and
-    ``engine_s`` (wall clock of the advances)."""
+    distance of bonded pairs, r < 1.1 x 2a), ``plug_particles``, ``n_robots`` and ``dt_s``."""
     import torch
 
     from taichi_capillary.particles import ParticleEngine, SystemConfig
@@ -97,7 +100,7 @@ def pressed_plug(config: PressedPlugConfig, device: str = "cpu") -> dict[str, An
     ny, nx = geometry.mask.shape
     a = config.blockage.radius_um
     x_centre = 0.5 * nx * dx
-    slit_top = 16 * dx
+    slit_top = SLIT_ROWS[1] * dx
     rows = config.blockage.rows
     y_site = slit_top + a + 0.1 + 0.5 * (rows - 1) * math.sqrt(3.0) * a
     plug = plug_positions(geometry, signed_distance_um(geometry.mask, dx), (x_centre, y_site),
@@ -126,7 +129,6 @@ def pressed_plug(config: PressedPlugConfig, device: str = "cpu") -> dict[str, An
     chunk = max(1, (steps - first_half) // config.samples)
     blockage = engine.species_slices()["blockage"]
     energies, distances = [], []
-    start = time.perf_counter()
     engine.advance(actions, first_half)
     done = first_half
     while done < steps:
@@ -142,13 +144,12 @@ def pressed_plug(config: PressedPlugConfig, device: str = "cpu") -> dict[str, An
             r, 2 * a, config.blockage.bond_cutoff_sigma,
             config.blockage.bond_epsilon_kt).sum()) / len(points))
         distances.append(float(r[r < 1.1 * 2 * a].mean()))
-    engine_s = time.perf_counter() - start
     caps = int(engine.counters["displacement_caps"].sum())
     return {"dt_s": config.dt_s, "steps": steps, "caps": caps,
             "caps_per_particle_step": caps / (steps * engine.n_particles),
             "bond_energy_kt_per_particle": float(np.mean(energies)),
             "bond_distance_um": float(np.mean(distances)), "plug_particles": len(plug),
-            "n_robots": config.n_robots, "engine_s": engine_s}
+            "n_robots": config.n_robots}
 
 
 __all__ = ["PressedPlugConfig", "pressed_plug"]

@@ -90,6 +90,7 @@ from taichi_capillary.applications.unblocking_config import (
 )
 from taichi_capillary.config import from_mapping, to_dict
 from taichi_capillary.flow import FlowConfig
+from taichi_capillary.grid import minimum_image_along
 from taichi_capillary.io import atomic_h5, code_version, write_json
 
 # -- the policy ---------------------------------------------------------------------------------
@@ -257,15 +258,8 @@ class _Arrangement:
         start = old.n_particles - old.n_blockages
         if start == 0 and not self.alive.any():
             return True  # nothing left to simulate: the old engine stays, never advanced
-        keep = torch.from_numpy(np.concatenate([np.arange(start),
-                                                start + np.flatnonzero(~leaving)]))
-        state = old.state_dict()
-        for name, value in state.items():
-            if (isinstance(value, torch.Tensor) and value.ndim >= 2
-                    and value.shape[1] == old.n_particles and name != "_counters"):
-                state[name] = value[:, keep.to(value.device)].contiguous()
-        state["_neighbour_count"].fill_(-1)  # indices changed: rebuild the Verlet lists
-        state["_cache_valid"].zero_()
+        state = old.particle_state_dict(np.concatenate([np.arange(start),
+                                                         start + np.flatnonzero(~leaving)]))
         system = replace(self.system, n_blockages=int(self.alive.sum()))
         engine = ParticleEngine(system, self.geometry, self.free_flow, self.field, n_envs=1,
                                 device=self.device)
@@ -308,14 +302,14 @@ class _Arrangement:
             return None
         height = self.geometry.height_um
         dy = points[:, 1] - points[0, 1]
-        dy -= height * np.round(dy / height)
+        dy = minimum_image_along(dy, height)
         centre = np.array([points[:, 0].mean(), (points[0, 1] + dy.mean()) % height])
         dx = self.geometry.dx_um
         i, j = int(centre[0] // dx), int(centre[1] // dx) % self.geometry.ny
         if 0 <= i < self.geometry.nx and self.geometry.mask[j, i]:
             return centre
         offset = points[:, 1] - centre[1]
-        offset -= height * np.round(offset / height)
+        offset = minimum_image_along(offset, height)
         return points[int(np.argmin(np.hypot(points[:, 0] - centre[0], offset)))]
 
     def move_sources(self) -> bool:
@@ -330,7 +324,7 @@ class _Arrangement:
             if centre is None:
                 continue  # the plug has left the bed; its source stays where it was last
             dy = centre[1] - self.sources[k, 1]
-            dy -= self.geometry.height_um * round(dy / self.geometry.height_um)
+            dy = minimum_image_along(dy, self.geometry.height_um)
             if np.hypot(centre[0] - self.sources[k, 0], dy) < self.config.source_update_um:
                 continue
             single = compute_field(self.geometry, FieldConfig(

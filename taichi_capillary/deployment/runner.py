@@ -237,25 +237,11 @@ def _env_counters(env: ChemotaxisEnv) -> list[dict[str, int]]:
     return [{k: int(v[e].sum()) for k, v in tensors.items()} for e in range(env.n_envs)]
 
 
-def robot_distances_um(env: ChemotaxisEnv, envs: slice) -> torch.Tensor:
-    """``env.robot_distance_um()`` of the environments ``envs`` only: the same operations on
-    tensors of that block's shape. Torch's vectorised ``hypot`` rounds some inputs differently
-    (last bit) from its scalar loop over the elements left over, so a block's distances are
-    bit for bit those of the block deployed alone only when computed on the block alone."""
-    position = env.engine.position_um[envs, : env.n_robots].to(torch.float64)
-    dx = position[..., None, 0] - env._sources[:, 0]
-    dy = position[..., None, 1] - env._sources[:, 1]
-    dy = dy - env.height_um * torch.round(dy / env.height_um)
-    return torch.hypot(dx, dy).amin(dim=-1)
-
-
 def _record_distances(env: ChemotaxisEnv, env_slices: list[slice], out: np.ndarray) -> None:
-    """Distances [envs, robots] into ``out``, part by part (see ``robot_distances_um``)."""
-    if len(env_slices) == 1:
-        out[...] = env.robot_distance_um().cpu().numpy()
-        return
+    """Distances [envs, robots] into ``out``, part by part (``robot_distance_um(envs)``: each
+    part's bits are those of the part deployed alone)."""
     for envs in env_slices:
-        out[envs] = robot_distances_um(env, envs).cpu().numpy()
+        out[envs] = env.robot_distance_um(envs).cpu().numpy()
 
 
 def _robot_positions(env: ChemotaxisEnv, index: torch.Tensor) -> np.ndarray:

@@ -280,10 +280,13 @@ class ChemotaxisEnv:
             self.system_resets[mask] += 1
         return mask
 
-    def robot_distance_um(self) -> torch.Tensor:
-        """Distance [envs, robots] (float64) from each robot to the nearest source of the field,
-        Euclidean with the minimum image in y."""
-        position = self.engine.position_um[:, : self.n_robots].to(torch.float64)
+    def robot_distance_um(self, envs: slice = slice(None)) -> torch.Tensor:
+        """Distance [envs, robots] (float64) from each robot of the environments ``envs`` (all
+        by default) to the nearest source of the field, Euclidean with the minimum image in y.
+        Torch's vectorised ``hypot`` rounds some inputs differently (last bit) from its loop
+        over the elements left over, so a block's distances equal those of the block alone
+        only when asked for the block (a deployment of several parts does)."""
+        position = self.engine.position_um[envs, : self.n_robots].to(torch.float64)
         dx = position[..., None, 0] - self._sources[:, 0]
         dy = position[..., None, 1] - self._sources[:, 1]
         dy = dy - self.height_um * torch.round(dy / self.height_um)

@@ -116,8 +116,9 @@ class SystemConfig:
     the WCA cutoff 2^(1/6) = 1.12 for an attractive part)."""
     tether_stiffness_kt_per_um2: float = 0.0
     """Stiffness k of the tethers that can hold blockage particles to anchor points
-    (``ParticleEngine.attach_tethers``), in kT/µm²: F = -k (r - r0), minimum image in y, while
-    |r - r0| <= tether_reach_um. 0: no tethers (the kernels compile as without them)."""
+    (``ParticleEngine.attach_tethers``), in kT/µm²: F = -k (r - r0) (minimum image in y, and in
+    x in a periodic box) while |r - r0| <= tether_reach_um. 0: no tethers (the kernels compile
+    as without them)."""
     tether_reach_um: float = 1.0
     """A tether breaks for good the first step its particle lies farther than this from its
     anchor (checked before the step's forces; a broken tether gives no force): it holds at

@@ -573,6 +573,23 @@ class ParticleEngine(EngineInputs):
                       "reset_count", "_counters", "_seed", "_neighbours", "_neighbour_count",
                       "_reference", "_anchor", "_tethered", "_lookup", "_cache_valid")
     _OPTIONAL_STATE = ("_anchor", "_tethered")  # absent from states saved before tethers
+    _PER_PARTICLE_STATE = ("position_um", "orientation_rad", "y_unwrapped_um", "image",
+                           "_neighbours", "_neighbour_count", "_reference", "_anchor",
+                           "_tethered", "_lookup")  # [E, N, ...]; the rest is per env
+
+    def particle_state_dict(self, keep: Any) -> dict[str, Any]:
+        """:meth:`state_dict` of the particles ``keep`` only (increasing indices into [N]), for
+        an engine built with those particles (e.g. fewer blockages): every per-particle tensor
+        is restricted to them, the per-env ones (steps, random-number counters, seeds, safety
+        counters) carried as they are, and the Verlet lists and cached lookups marked stale
+        (the indices change), so they are rebuilt from the same positions."""
+        keep = torch.as_tensor(keep, dtype=torch.long, device=self.device)
+        state = self.state_dict()
+        for name in self._PER_PARTICLE_STATE:
+            state[name] = state[name][:, keep].contiguous()
+        state["_neighbour_count"].fill_(-1)
+        state["_cache_valid"].zero_()
+        return state
 
     def state_dict(self) -> dict[str, Any]:
         """Everything that determines the future of the run, caches included, so that a run

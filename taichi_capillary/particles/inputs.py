@@ -129,7 +129,7 @@ class EngineInputs:
         self._blockage_start = self._checked_positions(
             raw.clone(), (self.n_envs, self.n_blockages, 2)).contiguous()
 
-    def attach_tethers(self, blockages: Any | None = None) -> None:
+    def attach_tethers(self, blockages: Any | None = None, env_mask: Any | None = None) -> None:
         """Tether blockage particles to where they are now (``SystemConfig``'s
         ``tether_stiffness_kt_per_um2`` and ``tether_reach_um``; ``kernels.tether_force``). A
         reset releases the tethers of the envs it resets: attach them again after it.
@@ -137,6 +137,8 @@ class EngineInputs:
         Args:
             blockages: bool [n_blockages] or [E, n_blockages]: which blockage particles to
                 tether (None: all); the others' tethers are released.
+            env_mask: bool [E]: the envs whose tethers are set (None: all); the others keep
+                their anchors and tethers as they are.
 
         Raises:
             ValueError: without blockages, or when the tether stiffness is 0 (no tethers in
@@ -149,11 +151,12 @@ class EngineInputs:
         if tuple(chosen.shape) not in ((self.n_blockages,), (self.n_envs, self.n_blockages)):
             raise ValueError(f"blockages must be [n_blockages] or [E, n_blockages] = "
                              f"[{self.n_envs}, {self.n_blockages}], got {tuple(chosen.shape)}")
-        chosen = chosen.expand(self.n_envs, self.n_blockages)
+        chosen = chosen.expand(self.n_envs, self.n_blockages).to(self.device)
+        envs = self._env_mask(env_mask).bool()
         first = self.n_particles - self.n_blockages
-        self._anchor[:, first:] = self.position_um[:, first:]
-        self._tethered.zero_()
-        self._tethered[:, first:] = chosen.to(device=self.device, dtype=torch.int32)
+        self._anchor[envs, first:] = self.position_um[envs, first:]
+        self._tethered[envs] = 0
+        self._tethered[envs, first:] = chosen[envs].to(torch.int32)
 
     def tethered_blockages(self) -> torch.Tensor:
         """bool [E, n_blockages]: the blockage particles whose tether still holds (a tether

@@ -36,6 +36,7 @@ import numpy as np
 from scipy import ndimage
 
 from taichi_capillary.grid import minimum_image_along
+from taichi_capillary.particles.forces import tether_force_numpy
 from taichi_capillary.particles.rng import (
     normal_pair_numpy,
     philox4x32_numpy,
@@ -351,8 +352,6 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
         force += push[..., None] * normal
     tethered = None
     if s.anchor is not None:
-        from taichi_capillary.particles.forces import tether_force_numpy
-
         offset_x = _minimum_image(pos[..., 0] - s.anchor[..., 0], s.width, s.periodic_x)
         offset_y = _minimum_image(pos[..., 1] - s.anchor[..., 1], s.height, True)
         tx, ty, tethered = tether_force_numpy(offset_x, offset_y, s.tethered, s.tether_stiffness,

@@ -146,7 +146,11 @@ def _deploy_batches(batches: list[tuple[Path, list[Path]]], sweep: SweepConfig,
                     config: DeployConfig, scene: Any, device: str) -> None:
     """Deploy the members of ``batches`` ((folder, checkpoints) pairs) in one engine and write
     each batch's outputs into its folder."""
-    from taichi_capillary.deployment.runner import deploy_policy_parts, write_outputs
+    from taichi_capillary.deployment.runner import (
+        MEMBER_PARAMETERS,
+        deploy_policy_parts,
+        write_outputs,
+    )
     from taichi_capillary.deployment.service import learned_group
     from taichi_capillary.envs.factory import engine_factory
 
@@ -154,7 +158,7 @@ def _deploy_batches(batches: list[tuple[Path, list[Path]]], sweep: SweepConfig,
     group, payloads = learned_group(paths, repeats=1, seed=sweep.seed, device=device)
     tasks = [p["config"]["task"] for p in payloads]
     parameters = {name: [float(t[name]) for t in tasks]
-                  for name in ("radius_um", "speed_bl_per_s", "flow_scale")}
+                  for name in MEMBER_PARAMETERS}
     parts = [len(batch) for _, batch in batches]
     results = deploy_policy_parts(group["policy"], "learned", parts, scene, config,
                                   engine_factory(scene, device), progress=False,
@@ -163,8 +167,7 @@ def _deploy_batches(batches: list[tuple[Path, list[Path]]], sweep: SweepConfig,
     for (folder, batch), result in zip(batches, results, strict=True):
         members = slice(first, first + len(batch))
         first += len(batch)
-        spec = {"names": group["names"][members], "provenance": group["provenance"][members],
-                "member_parameters": result["member_parameters"]}
+        spec = {"names": group["names"][members], "provenance": group["provenance"][members]}
         write_outputs(folder, {"learned": result}, config, scene, {"learned": spec})
 
 
