@@ -41,12 +41,13 @@ def train(out: Path, setting: str, seed: int, population: int, episodes: int) ->
     """One population training (skipped if complete); returns its folder."""
     import torch
 
+    from taichi_capillary.runs import RunFolder
     from taichi_capillary.runtime import init_taichi
     from taichi_capillary.scene import build_scene
     from taichi_capillary.training import TrainConfig, Trainer
 
     folder = out / f"{setting}_seed{seed}"
-    if (folder / "COMPLETE").exists():
+    if RunFolder(folder).is_complete:
         return folder
     torch.set_num_threads(1)
     init_taichi("cpu")

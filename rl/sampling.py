@@ -106,7 +106,14 @@ def sample_actions(logits: torch.Tensor, generator: GeneratorLike) -> torch.Tens
     Returns:
         Actions as int64 indices, shape ``logits.shape[:-1]``.
     """
-    uniforms = _uniforms(logits.shape, generator, logits.dtype, logits.device)
+    return gumbel_argmax(logits, _uniforms(logits.shape, generator, logits.dtype,
+                                           logits.device))
+
+
+def gumbel_argmax(logits: torch.Tensor, uniforms: torch.Tensor) -> torch.Tensor:
+    """The Gumbel-max draw of :func:`sample_actions` from given uniforms in [0, 1) of the shape
+    of ``logits`` (for callers that draw them otherwise, e.g. ahead of time): int64 actions
+    ``argmax(logits - log(-log U))`` over the last axis."""
     tiny = torch.finfo(logits.dtype).tiny
     gumbel = -torch.log(-torch.log(uniforms.clamp_min(tiny)))
     return torch.argmax(logits + gumbel, dim=-1)

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 
+from rl.sampling import gumbel_argmax
 from taichi_capillary.envs.chemotaxis import ACTION_NAMES, Action
 
 OBSERVATION_DIM = 1
@@ -138,10 +139,8 @@ class LearnedPolicy:
         member_obs = observation.reshape(self.members, self.repeats * robots, OBSERVATION_DIM)
         with torch.inference_mode():
             logits = self.model.actor(self.normalise(member_obs))
-            uniforms = self._next_uniforms(tuple(logits.shape[1:]), logits.dtype)
-            tiny = torch.finfo(logits.dtype).tiny  # as rl.sample_actions, op for op
-            gumbel = -torch.log(-torch.log(uniforms.clamp_min(tiny)))
-            actions = torch.argmax(logits + gumbel, dim=-1)
+            actions = gumbel_argmax(logits, self._next_uniforms(tuple(logits.shape[1:]),
+                                                                logits.dtype))
         return actions.reshape(envs, robots)
 
     def _next_uniforms(self, shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
