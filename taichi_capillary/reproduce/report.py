@@ -4,7 +4,6 @@ HTML twin, written from the same sections)."""
 
 from __future__ import annotations
 
-import functools
 import html
 import json
 from collections.abc import Callable
@@ -40,16 +39,10 @@ def _smallest_row(table: dict[str, np.ndarray]) -> str:
 
 
 def measure_system(folders: dict[str, Path]) -> list[str]:
-    folder = folders["deployment"]
-    return list(_system_lines(folder, (folder / "deploy.h5").stat().st_mtime_ns))
-
-
-@functools.lru_cache(maxsize=4)
-def _system_lines(folder: Path, modified_ns: int) -> tuple[str, ...]:
-    """The deployment's lines (read once for Figure 1 and the movie; keyed on the file's
-    modification time, so a rerun's new deploy.h5 is read again)."""
+    """The deployment's lines (for Figure 1 and the movie)."""
     import h5py
 
+    folder = folders["deployment"]
     summary = json.loads((folder / "summary.json").read_text())
     with h5py.File(folder / "deploy.h5", "r") as handle:
         mask = handle["mask"][...] > 0
@@ -62,7 +55,7 @@ def _system_lines(folder: Path, modified_ns: int) -> tuple[str, ...]:
                      f"{entry['robots_within_20um']:g} robots within 20 µm, equilibrium "
                      f"distance {entry['equilibrium_distance_um']:.1f} µm, success "
                      f"{entry['success']}")
-    return tuple(lines)
+    return lines
 
 
 def measure_phase_diagram(folders: dict[str, Path]) -> list[str]:

@@ -44,7 +44,7 @@ PRESETS = ("tiny", "quick", "paper")
 """Scales of ``capillary reproduce`` (the sweep presets of ``sweeps/plan.py``)."""
 STAGES = ("phase_diagram", "transfer", "strategies", "deployment", "blocking", "unblocking")
 """Stages in the order they run."""
-FIGURES = 7
+FIGURES = len(FIGURE_STAGES)
 """Figures and movies drawn (``figure_commands``)."""
 MARKER = "REPRODUCE_COMPLETE.json"
 """Written into a stage's folder when the stage succeeded."""
@@ -247,31 +247,25 @@ def figure_commands(config: ReproduceConfig, folders: dict[str, Path], figures: 
     are the stages whose outputs exist."""
     script = repository_root() / "figures"
     f = {k: str(v) for k, v in folders.items()}
-    return [
-        ("fig1_system.png", list(FIGURE_STAGES["fig1_system.png"]),
-         [*_python(), str(script / "fig1_system.py"), f["deployment"], "--out",
-          str(figures / "fig1_system.png")]),
-        ("fig2_phase_diagram.png", list(FIGURE_STAGES["fig2_phase_diagram.png"]),
-         [*_python(), str(script / "fig2_phase_diagram.py"), f["phase_diagram"], "--out",
-          str(figures / "fig2_phase_diagram.png")]),
-        ("fig2_transfer.png", list(FIGURE_STAGES["fig2_transfer.png"]),
-         [*_python(), str(script / "fig2_transfer.py"), f["transfer"], "--trained",
-          f["phase_diagram"], "--out", str(figures / "fig2_transfer.png")]),
-        ("fig2_peclet.png", list(FIGURE_STAGES["fig2_peclet.png"]),
-         [*_python(), str(script / "fig2_peclet.py"), f["phase_diagram"], "--out",
-          str(figures / "fig2_peclet.png")]),
-        ("fig3_strategies.png", list(FIGURE_STAGES["fig3_strategies.png"]),
-         [*_python(), str(script / "fig3_strategies.py"), f["strategies"], "--out",
-          str(figures / "fig3_strategies.png")]),
-        ("fig4_applications.png", list(FIGURE_STAGES["fig4_applications.png"]),
-         [*_python(), str(script / "fig4_applications.py"), f["blocking"],
-          *([f["unblocking"]] if "unblocking" in usable else []),
-          "--out", str(figures / "fig4_applications.png")]),
-        ("movie.gif", list(FIGURE_STAGES["movie.gif"]),
-         [*_capillary(), "movie", f["deployment"], "--out", str(figures / "movie.gif"),
-          "--fps", str(config.movie_fps), "--seconds", f"{config.movie_seconds:g}",
-          "--no-progress"]),
-    ]
+    commands = {
+        "fig1_system.png": [*_python(), str(script / "fig1_system.py"), f["deployment"]],
+        "fig2_phase_diagram.png": [*_python(), str(script / "fig2_phase_diagram.py"),
+                                   f["phase_diagram"]],
+        "fig2_transfer.png": [*_python(), str(script / "fig2_transfer.py"), f["transfer"],
+                              "--trained", f["phase_diagram"]],
+        "fig2_peclet.png": [*_python(), str(script / "fig2_peclet.py"), f["phase_diagram"]],
+        "fig3_strategies.png": [*_python(), str(script / "fig3_strategies.py"),
+                                f["strategies"]],
+        "fig4_applications.png": [*_python(), str(script / "fig4_applications.py"),
+                                  f["blocking"],
+                                  *([f["unblocking"]] if "unblocking" in usable else [])],
+        "movie.gif": [*_capillary(), "movie", f["deployment"]],
+    }
+    movie = ["--fps", str(config.movie_fps), "--seconds", f"{config.movie_seconds:g}",
+             "--no-progress"]
+    return [(name, list(FIGURE_STAGES[name]),
+             [*command, "--out", str(figures / name), *(movie if name == "movie.gif" else [])])
+            for name, command in commands.items()]
 
 
 def _run(step: Step, log: Path, environment: dict[str, str]) -> None:
