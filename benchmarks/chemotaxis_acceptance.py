@@ -59,8 +59,8 @@ def main() -> None:
                       for name, entry in summary["policies"].items()}, indent=1))
     print(f"successful learned members: {learned['success_fraction']:.2f} of "
           f"{learned['members']} (random policy: {random['success_fraction']:.2f}); mean "
-          f"equilibrium distance {learned['mean_equilibrium_distance_um']:.1f} um vs "
-          f"{random['mean_equilibrium_distance_um']:.1f} um")
+          f"equilibrium distance {learned['mean_equilibrium_distance_all_um']:.1f} um vs "
+          f"{random['mean_equilibrium_distance_all_um']:.1f} um")
 
 
 if __name__ == "__main__":

@@ -29,8 +29,8 @@ def heuristic_summary(default_scene, taichi_cpu, tmp_path_factory):
 
 def test_run_and_rotate_beats_random_on_distance(heuristic_summary) -> None:
     _, summary = heuristic_summary
-    heuristic = summary["groups"]["run-and-rotate"]["mean_equilibrium_distance_um"]
-    random = summary["groups"]["random"]["mean_equilibrium_distance_um"]
+    heuristic = summary["groups"]["run-and-rotate"]["mean_equilibrium_distance_all_um"]
+    random = summary["groups"]["random"]["mean_equilibrium_distance_all_um"]
     assert heuristic < random - 10.0
 
 

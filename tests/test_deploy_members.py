@@ -91,6 +91,7 @@ def test_each_environment_follows_its_own_member_and_summary_is_its_series_metri
         return chosen
 
     group["policy"] = recording_policy
+    group["member_seeds"] = policy.member_seeds  # the wrapper has none: the members' starts
     both = tmp_path / "both"
     _, series = _deploy(group, default_scene, config, both)
     summary = json.loads((both / "summary.json").read_text())
@@ -104,9 +105,9 @@ def test_each_environment_follows_its_own_member_and_summary_is_its_series_metri
     assert bool((acted[seen > 0] == 0).all()) and bool((acted[seen < 0] == 1).all())
     assert int((seen > 0).sum()) > 20 and int((seen < 0).sum()) > 20
 
-    # Member 0's environments are those of a policy that never acts, member 1's those of
-    # member 1 deployed alone (same starts: repeat r has seed r in every member's block).
-    idle_group = {"policy": _AlwaysIdle(), "names": ["idle"]}
+    # Member 0's environments are those of a policy that never acts from member 0's starts,
+    # member 1's those of member 1 deployed alone (its starts follow its own seed).
+    idle_group = {"policy": _AlwaysIdle(), "names": ["idle"], "member_seeds": [21]}
     _, idle = _deploy(idle_group, default_scene, config, tmp_path / "idle")
     alone_group, _ = learned_group(paths[1:], REPEATS, config.seed, "cpu")
     _, alone = _deploy(alone_group, default_scene, config, tmp_path / "alone")
@@ -153,5 +154,7 @@ def test_each_environment_follows_its_own_member_and_summary_is_its_series_metri
     assert group_entry["members"] == 2
     assert _same(group_entry["success_fraction"],
                  float(np.mean([m["success_fraction"] for m in members])))
+    # the group's equilibrium distance is over its successful members (NaN if none)
+    successful = [m["equilibrium_distance_um"] for m in members if m["success"]]
     assert _same(group_entry["mean_equilibrium_distance_um"],
-                 float(np.mean([m["equilibrium_distance_um"] for m in members])))
+                 float(np.mean(successful)) if successful else float("nan"))

@@ -101,27 +101,42 @@ def test_wilson_interval_matches_tabulated_values(successes, trials, low, high) 
     assert got == pytest.approx((low, high), abs=5e-4)
 
 
+def _record(point, radius, speed, replicate, success, **extra):
+    return {"point": point, "radius_um": radius, "speed_bl_per_s": speed,
+            "replicate": replicate, "seed": 7, "estimator_version": 2, "success": success,
+            "success_sustained": False, "cumulative_reward": 10.0 * replicate,
+            "equilibrium_distance_um": 5.0 + replicate,
+            "equilibrium_distance_all_um": 30.0 + replicate,
+            "time_to_equilibrium_s": [1.0, float("nan"), 3.0][replicate],
+            "robots_within_20um": 8.0, "particle_steps": 1000, "robot_steps": 100,
+            "counters": {"wall_pushbacks": point, "displacement_caps": 0,
+                         "robot_wall_pushbacks": 0, "robot_displacement_caps": point},
+            **extra}
+
+
 def test_point_statistics_from_member_records() -> None:
     sweep = sweep_config("tiny", members_per_point=3)
     records = []
     for point, (radius, speed) in enumerate(sweep.points):
         for replicate in range(3):
-            records.append({"point": point, "radius_um": radius, "speed_bl_per_s": speed,
-                            "replicate": replicate, "seed": 7, "success": replicate < point + 1,
-                            "cumulative_reward": 10.0 * replicate,
-                            "equilibrium_distance_um": 5.0 + replicate,
-                            "time_to_equilibrium_s": [1.0, float("nan"), 3.0][replicate],
-                            "robots_within_20um": 8.0, "particle_steps": 1000,
-                            "counters": {"wall_pushbacks": point, "displacement_caps": 0}})
+            records.append(_record(point, radius, speed, replicate, replicate < point + 1))
     table = tabulate(records, sweep)
     np.testing.assert_array_equal(table["successes"][:, 0], [1, 2])
     np.testing.assert_allclose(table["success_probability"][:, 0], [1 / 3, 2 / 3])
+    np.testing.assert_array_equal(table["sustained_successes"][:, 0], [0, 0])
     np.testing.assert_allclose(table["cumulative_reward"][:, 0], [10.0, 10.0])
-    np.testing.assert_allclose(table["equilibrium_distance_um"][:, 0], [6.0, 6.0])
-    np.testing.assert_allclose(table["time_to_equilibrium_s"][:, 0], [2.0, 2.0])
-    np.testing.assert_array_equal(table["settled_members"][:, 0], [2, 2])
+    # over the successful members only: replicate 0 at point 0, replicates 0 and 1 at point 1
+    np.testing.assert_allclose(table["equilibrium_distance_um"][:, 0], [5.0, 5.5])
+    np.testing.assert_array_equal(table["successful_members"][:, 0], [1, 2])
+    np.testing.assert_allclose(table["time_to_equilibrium_s"][:, 0], [1.0, 1.0])
+    np.testing.assert_array_equal(table["settled_members"][:, 0], [1, 1])
+    np.testing.assert_allclose(table["equilibrium_distance_all_um"][:, 0], [31.0, 31.0])
+    # the flag is per robot-step: 3 robot caps in 300 robot-steps at point 1 (the 3 push-backs
+    # of all particles do not count)
+    np.testing.assert_allclose(table["robot_step_rate"][:, 0], [0.0, 3 / 300])
     np.testing.assert_array_equal(table["flagged"][:, 0], [False, True])
     assert table["ci_low"][0, 0] == pytest.approx(wilson_interval(1, 3)[0])
+    assert list(table["interval"][:, 0]) == ["wilson", "wilson"]
     # Pe_t = v 2a / D_t with D_t = kT / (6 pi mu a), v = n 2a
     kt = 1.380649e-23 * 310.15
     radius, speed = sweep.radii_um[1], sweep.speeds_bl_per_s[0]
@@ -138,11 +153,56 @@ def tiny_local(tmp_path_factory) -> Path:
     return out
 
 
+def test_version_one_records_keep_loading_and_say_their_estimator() -> None:
+    sweep = sweep_config("tiny", members_per_point=3)
+    records = []
+    for point, (radius, speed) in enumerate(sweep.points):
+        for replicate in range(3):
+            record = _record(point, radius, speed, replicate, replicate < point + 1)
+            for key in ("estimator_version", "success_sustained", "equilibrium_distance_all_um",
+                        "robot_steps"):
+                record.pop(key)
+            record["counters"] = {"wall_pushbacks": point, "displacement_caps": 0}
+            records.append(record)
+    table = tabulate(records, sweep)
+    # version 1's success was the sustained rule, its distance the all-robot mean
+    np.testing.assert_array_equal(table["sustained_successes"][:, 0], [1, 2])
+    assert np.isnan(table["success_probability"]).all()
+    np.testing.assert_allclose(table["equilibrium_distance_all_um"][:, 0], [6.0, 6.0])
+    assert list(table["interval"][:, 0]) == ["wilson-conditional-on-one-shared-start"] * 2
+    np.testing.assert_array_equal(table["estimator_version"][:, 0], [1, 1])
+    # the safety rate falls back to all particle-steps: 3 push-backs in 3000 at point 1
+    np.testing.assert_allclose(table["robot_step_rate"][:, 0], [0.0, 3 / 3000])
+
+
+def test_run_and_rotate_rows_sit_beside_the_learned_ones(tmp_path) -> None:
+    from taichi_capillary.sweeps.results import write_summary_csv
+
+    sweep = sweep_config("tiny", members_per_point=3)
+    records = []
+    for point, (radius, speed) in enumerate(sweep.points):
+        for replicate in range(3):
+            heuristic = _record(point, radius, speed, replicate, True)
+            records.append(_record(point, radius, speed, replicate, False,
+                                   heuristic={"run-and-rotate": heuristic}))
+    table = tabulate(records, sweep)
+    np.testing.assert_array_equal(table["successes"][:, 0], [0, 0])
+    np.testing.assert_array_equal(table["heuristic_successes"][:, 0], [3, 3])
+    assert np.isnan(table["heuristic_cumulative_reward"]).all()
+    write_summary_csv(tmp_path / "summary.csv", table)
+    with (tmp_path / "summary.csv").open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [r["policy"] for r in rows] == ["learned"] * 2 + ["run-and-rotate"] * 2
+    assert [int(r["successes"]) for r in rows] == [0, 0, 3, 3]
+
+
 def test_tiny_sweep_writes_the_phase_diagram(tiny_local) -> None:
     sweep = sweep_config("tiny")
     with (tiny_local / "summary.csv").open(newline="") as handle:
         rows = list(csv.DictReader(handle))
-    assert len(rows) == len(sweep.points)
+    assert [r["policy"] for r in rows] == ["learned"] * len(sweep.points) + [
+        "run-and-rotate"] * len(sweep.points)
+    rows = rows[:len(sweep.points)]
     assert {float(r["radius_um"]) for r in rows} == set(sweep.radii_um)
     records = _member_results(tiny_local)
     assert len(records) == len(sweep.members())

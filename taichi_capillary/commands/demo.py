@@ -102,10 +102,12 @@ def run(args: argparse.Namespace) -> int:
     for path in plot_deployment(out / "deploy"):
         print(f"      wrote {path}")
     groups = summary["groups"]
-    learned = groups["learned"]["mean_equilibrium_distance_um"]
-    random = groups["random"]["mean_equilibrium_distance_um"]
+    # all robots of all members: random never arrives, so its arrived-robot distance is NaN
+    learned = groups["learned"]["mean_equilibrium_distance_all_um"]
+    random = groups["random"]["mean_equilibrium_distance_all_um"]
     verdict = "beat" if learned < random else "did NOT beat"
-    print(f"learned policies {verdict} random: mean equilibrium distance {learned:.1f} um vs "
-          f"{random:.1f} um; learned success fraction {groups['learned']['success_fraction']:.2f}")
+    print(f"learned policies {verdict} random: mean equilibrium distance of all robots "
+          f"{learned:.1f} um vs {random:.1f} um; learned success fraction "
+          f"{groups['learned']['success_fraction']:.2f} (reached 8 of 10 within 20 um)")
     print(f"demo finished in {time.perf_counter() - started:.0f} s; results in {out}")
     return 0

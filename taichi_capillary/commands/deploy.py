@@ -89,12 +89,17 @@ def run(args: argparse.Namespace) -> int:
 
 def format_table(summary: dict) -> str:
     """A readable table of the per-policy metrics."""
-    lines = [f"{'policy':<22}{'success':>9}{'within 20um':>13}{'eq. dist (um)':>15}"
-             f"{'t_eq (s)':>10}"]
+    lines = [f"{'policy':<22}{'reached':>9}{'sustained':>10}{'within 20um':>13}"
+             f"{'eq. dist (um)':>15}{'t_eq (s)':>10}{'all robots (um)':>17}"]
     for name, entry in summary["policies"].items():
-        lines.append(f"{name:<22}{str(entry['success']):>9}{entry['robots_within_20um']:>13.1f}"
+        lines.append(f"{name:<22}{str(entry['success']):>9}"
+                     f"{str(entry.get('success_sustained', '?')):>10}"
+                     f"{entry['robots_within_20um']:>13.1f}"
                      f"{entry['equilibrium_distance_um']:>15.1f}"
-                     f"{entry['time_to_equilibrium_s']:>10.0f}")
+                     f"{entry['time_to_equilibrium_s']:>10.0f}"
+                     f"{entry.get('equilibrium_distance_all_um', float('nan')):>17.1f}")
+    lines.append("reached: >= 8 of 10 robots within 20 um at some time; sustained: median count "
+                 "over the last quarter >= 8; eq. dist and t_eq over the robots that arrived")
     for group, entry in summary.get("groups", {}).items():
         lines.append(f"[{group}] success fraction {entry['success_fraction']:.2f} over "
                      f"{entry['members']} polic{'y' if entry['members'] == 1 else 'ies'}; "

@@ -87,6 +87,7 @@ class LearnedPolicy:
         self.model = model.to(device)
         self.repeats = repeats
         self.names = names
+        self.member_seeds = [int(s) for s in member_seeds]
         if len(member_seeds) != len(names):
             raise ValueError(f"got {len(member_seeds)} member seeds for {len(names)} members")
         normalisers = list(normalisers) if normalisers is not None else [None] * len(names)

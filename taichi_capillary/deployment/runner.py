@@ -12,6 +12,7 @@ import torch
 
 from taichi_capillary.config import ConfigError, require, require_whole_multiple, to_dict
 from taichi_capillary.deployment.metrics import (
+    ESTIMATOR_VERSION,
     MetricsConfig,
     combine_repeats,
     deployment_metrics,
@@ -37,6 +38,11 @@ class DeployConfig:
     """Environments per policy whose robot trajectories are stored."""
     seed: int = 0
     """Seed of the deployment environments and of the policies' action sampling."""
+    shared_starts: bool = False
+    """False (default): each member starts from its own systems, seeded from the member's seed
+    and ``seed`` (``deployment_env_seeds``), so members are independent trials. True: a paired
+    design, every member starts from the same ``repeats`` systems (seeded from ``seed``
+    alone) and receives the same thermal kicks; the output says so."""
     record_particles_every_s: float | None = None
     """Interval of the recorded RBC positions and robot orientations of the stored
     environments (``rbc_position_um``, ``robot_orientation_rad``, ``particle_time_s`` in each
@@ -105,6 +111,36 @@ def _format_sources(sources: Any) -> str:
                      np.asarray(sources, dtype=float).reshape(-1, 2)) + " um"
 
 
+START_STREAM = 3
+"""Stream number (``rl.sampling.derive_seed``) of a member's deployment starts."""
+
+
+def deployment_env_seeds(config: DeployConfig, member_seeds: Sequence[int]) -> torch.Tensor:
+    """The environment seeds [members x repeats] of a deployment, member-major.
+
+    Independent starts (default): member m's R environments get ``env_seeds(s_m, R)`` with
+    ``s_m = derive_seed(derive_seed(member_seeds[m], config.seed), START_STREAM)``: they depend
+    on the member and the deployment seed only, not on which members are deployed beside it.
+    ``config.shared_starts``: every member gets ``env_seeds(config.seed, R)`` (paired design)."""
+    from rl.sampling import derive_seed
+
+    repeats = config.repeats
+    if config.shared_starts:
+        return env_seeds(config.seed, repeats).repeat(len(member_seeds))
+    return torch.cat([env_seeds(derive_seed(derive_seed(int(s), int(config.seed)),
+                                            START_STREAM), repeats) for s in member_seeds])
+
+
+def describe_starts(config: DeployConfig) -> str:
+    """The start design in words, for the output files."""
+    if config.shared_starts:
+        return (f"shared: every member starts from the same {config.repeats} system(s) seeded "
+                f"from the deployment seed {config.seed} (paired design; members are not "
+                "independent trials)")
+    return (f"independent: member m's {config.repeats} system(s) are seeded from its own seed "
+            f"and the deployment seed {config.seed}")
+
+
 MEMBER_PARAMETERS = ("radius_um", "speed_bl_per_s", "flow_scale")
 """Robot settings that may differ between the members of one deployment."""
 
@@ -112,20 +148,25 @@ MEMBER_PARAMETERS = ("radius_um", "speed_bl_per_s", "flow_scale")
 def deploy_policy(policy: Any, name: str, members: int, scene: Scene, config: DeployConfig,
                   engine_factory: Any, progress: bool = True,
                   member_parameters: dict[str, Sequence[float]] | None = None,
-                  ) -> dict[str, Any]:
+                  member_seeds: Sequence[int] | None = None) -> dict[str, Any]:
     """Run ``policy`` on ``members × repeats`` environments and return series and metrics.
 
     Distances are measured to the nearest source of ``scene.field`` (the field the robots
     sense). ``member_parameters`` gives members their own robots (``radius_um``,
     ``speed_bl_per_s``, ``flow_scale``: one value per member; unset ones are the task's),
-    e.g. the members of a mixed training population or the points of a model transfer."""
+    e.g. the members of a mixed training population or the points of a model transfer.
+    ``member_seeds`` (one per member) seed each member's starts (``deployment_env_seeds``);
+    None takes the policy's ``member_seeds`` (learned members: their training seeds), else
+    the members' indices."""
     return deploy_policy_parts(policy, name, [members], scene, config, engine_factory,
-                               progress=progress, member_parameters=member_parameters)[0]
+                               progress=progress, member_parameters=member_parameters,
+                               member_seeds=member_seeds)[0]
 
 
 def deploy_policy_parts(policy: Any, name: str, parts: Sequence[int], scene: Scene,
                         config: DeployConfig, engine_factory: Any, progress: bool = True,
                         member_parameters: dict[str, Sequence[float]] | None = None,
+                        member_seeds: Sequence[int] | None = None,
                         ) -> list[dict[str, Any]]:
     """Deploy the members of several parts together and return one result per part.
 
@@ -135,7 +176,8 @@ def deploy_policy_parts(policy: Any, name: str, parts: Sequence[int], scene: Sce
     (series, metrics, safety counters, the trajectories of its own first
     ``config.trajectory_envs`` environments) is the result ``deploy_policy`` gives for that
     part's members alone, bit for bit, whenever the policy's members act independently of
-    each other (``LearnedPolicy``: each member samples from its own generator)."""
+    each other (``LearnedPolicy``: each member samples from its own generator) and its starts
+    are seeded by its own seed (``member_seeds``, see ``deploy_policy``)."""
     from tqdm import tqdm
 
     parts = [int(p) for p in parts]
@@ -146,9 +188,11 @@ def deploy_policy_parts(policy: Any, name: str, parts: Sequence[int], scene: Sce
     repeats = config.repeats
     n_envs = members * repeats
     env = ChemotaxisEnv(engine_factory(task, n_envs), task, scene.field)
-    # Every member and every policy deployed with this config starts from the same R systems,
-    # so that policies are compared on the same starts (paired comparison).
-    env.set_parameters(seeds=env_seeds(config.seed, repeats).repeat(members))
+    if member_seeds is None:
+        member_seeds = getattr(policy, "member_seeds", None) or list(range(members))
+    if len(member_seeds) != members:
+        raise ValueError(f"got {len(member_seeds)} member seeds for {members} members")
+    env.set_parameters(seeds=deployment_env_seeds(config, member_seeds))
     settings = _member_settings(task, members, member_parameters)
     env.set_parameters(**{key: torch.tensor(values, dtype=torch.float64).repeat_interleave(
         repeats) for key, values in settings.items()})
@@ -283,6 +327,11 @@ def summarise(per_env: list[dict[str, Any]], repeats: int) -> list[dict[str, Any
     return summaries
 
 
+def _mean_of_successful(members: list[dict[str, Any]]) -> float:
+    values = [m["equilibrium_distance_um"] for m in members if m["success"]]
+    return float(np.mean(values)) if values else float("nan")
+
+
 def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployConfig,
                   scene: Scene, sources: dict[str, Any]) -> dict[str, Any]:
     """``summary.json`` and ``deploy.h5`` (atomic) for a set of deployed policies."""
@@ -290,6 +339,8 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
     scene_info = describe(scene)
     summary: dict[str, Any] = {
         "estimator": config.metrics.describe(),
+        "estimator_version": ESTIMATOR_VERSION,
+        "starts": describe_starts(config),
         "config": to_dict(config),
         "scene": to_dict(scene.config),
         "code_version": code_version(),
@@ -311,8 +362,12 @@ def write_outputs(out: Path, results: dict[str, dict[str, Any]], config: DeployC
         summary.setdefault("groups", {})[group] = {
             "members": len(names),
             "success_fraction": float(np.mean([m["success_fraction"] for m in members])),
-            "mean_equilibrium_distance_um": float(np.mean(
-                [m["equilibrium_distance_um"] for m in members])),
+            "success_sustained_fraction": float(np.mean(
+                [m.get("success_sustained_fraction", np.nan) for m in members])),
+            # over the successful members (NaN if none), and over all members and robots
+            "mean_equilibrium_distance_um": _mean_of_successful(members),
+            "mean_equilibrium_distance_all_um": float(np.mean(
+                [m["equilibrium_distance_all_um"] for m in members])),
             "safety_counters": result["counters"],
         }
     out.mkdir(parents=True, exist_ok=True)

@@ -60,13 +60,15 @@ def baseline_groups(seed: int, device: str) -> dict[str, dict[str, Any]]:
 def deploy_groups(groups: dict[str, dict[str, Any]], scene: Scene, config: DeployConfig,
                   device: str, out: Path, progress: bool = True) -> dict[str, Any]:
     """Deploy each group ({"policy", "names"}, optionally "member_parameters": per-member
-    robots, see ``deploy_policy``) and write the outputs."""
+    robots, and "member_seeds": the seeds of each member's starts, see ``deploy_policy``) and
+    write the outputs."""
     factory = engine_factory(scene, device)
     results = {}
     for group, spec in groups.items():
         results[group] = deploy_policy(spec["policy"], group, len(spec["names"]), scene, config,
                                        factory, progress=progress,
-                                       member_parameters=spec.get("member_parameters"))
+                                       member_parameters=spec.get("member_parameters"),
+                                       member_seeds=spec.get("member_seeds"))
     return write_outputs(out, results, config, scene, groups)
 
 

@@ -19,6 +19,7 @@ read in place and never written to.
 from __future__ import annotations
 
 import json
+import math
 import os
 import shlex
 import subprocess
@@ -196,9 +197,13 @@ def choose_showcase_checkpoint(folder: Path) -> str:
     members = sweep_members(folder)
     if not members:
         raise FileNotFoundError(f"{folder} has no trained members (shards/*/result.json)")
-    return min(members, key=lambda m: (not m.get("success"),
-                                       m.get("equilibrium_distance_um", float("inf"))))[
-        "checkpoint"]
+    def key(m: dict[str, Any]) -> tuple[bool, float]:
+        value = float(m.get("equilibrium_distance_um", math.inf))
+        if not math.isfinite(value):  # no arrived robots (version 2): the all-robot value
+            value = float(m.get("equilibrium_distance_all_um", math.inf))
+        return (not m.get("success"), value if math.isfinite(value) else math.inf)
+
+    return min(members, key=key)["checkpoint"]
 
 
 def _application_command(kind: str, preset: str, folder: Path, threads: int | None,

@@ -13,6 +13,8 @@ Presets:
   deployments.
 * ``quick``: 4 radii x 4 speeds x 3 members, 2,000 episodes, 30-min deployments: the corners
   and the middle of the paper's grid, about an hour end to end on a 2-core machine.
+* ``paper-slice``: the paper's protocol (10,000 episodes, 2 h deployments) at the two contested
+  points (1.4 µm, 2.5 and 5 bl/s) with 24 members each, one shard per point.
 * ``tiny``: 2 radii x 1 speed x 1 member, a few short episodes (tests).
 """
 
@@ -132,6 +134,9 @@ def _preset_values() -> dict[str, dict[str, Any]]:
         "quick": {"radii_um": (0.5, 1.4, 2.2, 3.0), "speeds_bl_per_s": (0.5, 1.5, 2.5, 5.0),
                   "members_per_point": 3, "episodes": 2000, "deploy_duration_s": 1800.0,
                   "members_per_shard": 24, "checkpoint_every_episodes": 50},
+        "paper-slice": {"radii_um": (1.4,), "speeds_bl_per_s": (2.5, 5.0),
+                        "members_per_point": 24, "members_per_shard": 24,
+                        "checkpoint_every_episodes": 100},
         "tiny": {"radii_um": (0.9, 2.2), "speeds_bl_per_s": (2.5,), "members_per_point": 1,
                  "episodes": 3, "deploy_duration_s": 2.0, "deploy_record_every_s": 0.5,
                  "members_per_shard": 1, "checkpoint_every_episodes": 2,

@@ -2,17 +2,31 @@
 
 ``collect(out)`` reads every shard's ``result.json`` and writes
 
-* ``phase_diagram.h5``: arrays over [radius, speed, member] (success, cumulative reward,
-  equilibrium distance, time to equilibrium, robots within 20 µm, seed, safety counters), per
-  point arrays (success probability with its 95 % Wilson interval, means, flags), Péclet
+* ``phase_diagram.h5``: arrays over [radius, speed, member] (success by both rules, cumulative
+  reward, equilibrium distance, time to equilibrium, robots within 20 µm, seed, safety
+  counters), per point arrays (success probabilities with their 95 % intervals, means, flags),
+  the same for run-and-rotate deployed from the members' starts (``heuristic_*``), Péclet
   numbers for water and plasma, the sweep configuration and the code version;
-* ``summary.csv``: one row per point.
+* ``summary.csv``: one row per point and policy (``learned``, then ``run-and-rotate``).
 
-Per point: success probability = successes / members with its Wilson score interval (z = 1.96);
-cumulative reward = mean over members of the sum of a member's episode rewards; equilibrium
-distance = mean over members; time to equilibrium = mean over the members whose distance
-settled (a member whose smoothed distance never entered its band has NaN and is left out; the
-count is in ``settled_members``).
+Per point (estimator version 2; ``deployment.metrics`` defines the per-member values):
+success probability = members whose deployment reached the rule (>= 8 of 10 robots within
+20 µm at some time) / members, with the Wilson score interval (z = 1.96), which holds because
+every member is deployed from its own starts (independent trials; ``interval`` says
+"wilson"); the sustained rule's probability and interval beside it; cumulative reward = mean
+over members of the sum of a member's episode rewards; equilibrium distance = mean over the
+successful members of their arrived robots' equilibrium distance (NaN when no member
+succeeded; ``successful_members`` counts them); time to equilibrium = mean over the successful
+members whose distance settled (``settled_members``); ``equilibrium_distance_all_um`` = mean
+over all members of the all-robot distance (version 1's quantity). Safety: robot-step rate =
+max(robot wall push-backs, robot displacement caps) / robot-steps, flagged above
+``flag_counter_rate``.
+
+Records of version 1 (no ``estimator_version``: success by the median count over the last
+quarter, equilibrium over all robots, every member deployed from one shared start) keep
+loading: their success goes to the sustained rule, their distance to the all-robot quantity,
+the reached rule is NaN, and the interval is "wilson-conditional-on-one-shared-start" (too
+narrow for the probability over starts); the safety rate falls back to all particle-steps.
 """
 
 from __future__ import annotations
@@ -32,11 +46,16 @@ from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.plan import SweepConfig
 from taichi_capillary.sweeps.shard import shard_complete, shard_folder, shard_run
 
-SUMMARY_FIELDS = ("radius_um", "speed_bl", "members", "successes", "success_probability",
-                  "ci_low", "ci_high", "cumulative_reward", "equilibrium_distance_um",
-                  "time_to_equilibrium_s", "settled_members", "pe_t_water", "pe_r_water",
-                  "pe_t_plasma", "pe_r_plasma", "wall_pushbacks", "displacement_caps",
-                  "flagged")
+SUMMARY_FIELDS = ("policy", "radius_um", "speed_bl", "members", "successes",
+                  "success_probability", "ci_low", "ci_high", "sustained_successes",
+                  "sustained_probability", "sustained_ci_low", "sustained_ci_high",
+                  "cumulative_reward", "equilibrium_distance_um", "time_to_equilibrium_s",
+                  "successful_members", "settled_members", "equilibrium_distance_all_um",
+                  "pe_t_water", "pe_r_water", "pe_t_plasma", "pe_r_plasma", "wall_pushbacks",
+                  "displacement_caps", "robot_step_rate", "flagged", "estimator_version",
+                  "interval")
+HEURISTIC = "run-and-rotate"
+"""The reference policy deployed beside the learned members (``heuristic_*`` arrays)."""
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959963984540054
@@ -97,56 +116,129 @@ def _nanmean(values: np.ndarray) -> np.ndarray:
     return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
+MEMBER_FLOATS = ("success", "success_sustained", "cumulative_reward", "equilibrium_distance_um",
+                 "time_to_equilibrium_s", "equilibrium_distance_all_um", "robots_within_20um",
+                 "max_robots_within_20um", "first_success_s", "arrived_robots",
+                 "wall_pushbacks", "displacement_caps", "robot_wall_pushbacks",
+                 "robot_displacement_caps", "particle_steps", "robot_steps",
+                 "estimator_version")
+"""Per-member arrays [radius, speed, member] of ``tabulate`` (``member_*``)."""
+
+
+def member_values(record: dict[str, Any]) -> dict[str, float]:
+    """One member record's values under the version-2 names (version-1 records mapped as the
+    module docstring says; what they lack is NaN)."""
+    nan = float("nan")
+    version = int(record.get("estimator_version", 1))
+    counters = record.get("counters", {})
+    values = {name: float(record.get(name, nan)) for name in MEMBER_FLOATS}
+    values["estimator_version"] = float(version)
+    if version == 1:
+        values.update(success=nan, success_sustained=float(record["success"]),
+                      equilibrium_distance_um=nan, time_to_equilibrium_s=nan,
+                      equilibrium_distance_all_um=float(record["equilibrium_distance_um"]))
+    for name in ("wall_pushbacks", "displacement_caps", "robot_wall_pushbacks",
+                 "robot_displacement_caps"):
+        values[name] = float(counters.get(name, nan))
+    # records of the first quick run (before particle_steps) counted robot-steps only
+    if "particle_steps" not in record and "robot_steps" in record:
+        values["particle_steps"] = float(record["robot_steps"])
+        values["robot_steps"] = nan
+    return values
+
+
+def _wilson_arrays(successes: np.ndarray, members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    low, high = np.full(successes.shape, np.nan), np.full(successes.shape, np.nan)
+    for index in np.ndindex(*successes.shape):
+        low[index], high[index] = wilson_interval(int(successes[index]), int(members[index]))
+    return low, high
+
+
+def point_statistics(arrays: dict[str, np.ndarray], flag_rate: float) -> dict[str, np.ndarray]:
+    """Per-point statistics [radius, speed] from per-member arrays [radius, speed, member]."""
+    out: dict[str, np.ndarray] = {}
+    for prefix, name in (("", "success"), ("sustained_", "success_sustained")):
+        flags = arrays[name]
+        members = np.sum(np.isfinite(flags), axis=2)
+        successes = np.nansum(flags, axis=2).astype(int)
+        low, high = _wilson_arrays(successes, members)
+        probability = np.where(members > 0, successes / np.maximum(members, 1), np.nan)
+        key = "success_probability" if not prefix else "sustained_probability"
+        out.update({f"{prefix}successes": successes, key: probability,
+                    f"{prefix}ci_low": low, f"{prefix}ci_high": high})
+        if not prefix:
+            out["members"] = members
+    out["members"] = np.maximum(out["members"],
+                                np.sum(np.isfinite(arrays["success_sustained"]), axis=2))
+    successful = arrays["success"] == 1.0
+    out["successful_members"] = successful.sum(axis=2)
+    out["equilibrium_distance_um"] = _nanmean(np.where(successful,
+                                                       arrays["equilibrium_distance_um"], np.nan))
+    settled = np.where(successful, arrays["time_to_equilibrium_s"], np.nan)
+    out["time_to_equilibrium_s"] = _nanmean(settled)
+    out["settled_members"] = np.sum(np.isfinite(settled), axis=2)
+    out["equilibrium_distance_all_um"] = _nanmean(arrays["equilibrium_distance_all_um"])
+    out["cumulative_reward"] = _nanmean(arrays["cumulative_reward"])
+    out["wall_pushbacks"] = np.nansum(arrays["wall_pushbacks"], axis=2)
+    out["displacement_caps"] = np.nansum(arrays["displacement_caps"], axis=2)
+    robot_events = np.maximum(np.nansum(arrays["robot_wall_pushbacks"], axis=2),
+                              np.nansum(arrays["robot_displacement_caps"], axis=2))
+    robot_steps = np.nansum(arrays["robot_steps"], axis=2)
+    counted = np.isfinite(arrays["robot_displacement_caps"]).any(axis=2) & (robot_steps > 0)
+    # version-1 records (no robot counters): all particles' events over all particle-steps
+    fallback = np.maximum(out["wall_pushbacks"], out["displacement_caps"]) / np.maximum(
+        np.nansum(arrays["particle_steps"], axis=2), 1)
+    out["robot_step_rate"] = np.where(counted, robot_events / np.maximum(robot_steps, 1),
+                                      fallback)
+    out["flagged"] = out["robot_step_rate"] > flag_rate
+    versions = arrays["estimator_version"]
+    out["estimator_version"] = np.where(np.isfinite(versions).any(axis=2),
+                                        np.nanmin(np.where(np.isfinite(versions), versions,
+                                                           np.inf), axis=2), np.nan)
+    return out
+
+
 def tabulate(records: list[dict[str, Any]], sweep: SweepConfig) -> dict[str, np.ndarray]:
-    """Per-member arrays [radius, speed, member] and per-point arrays [radius, speed]."""
+    """Per-member arrays [radius, speed, member] and per-point arrays [radius, speed], for the
+    learned members and (``heuristic_*``) for run-and-rotate where the records have it."""
     shape = (len(sweep.radii_um), len(sweep.speeds_bl_per_s), sweep.members_per_point)
-    names = ("success", "cumulative_reward", "equilibrium_distance_um",
-             "time_to_equilibrium_s", "robots_within_20um", "wall_pushbacks",
-             "displacement_caps", "particle_steps")
-    arrays = {name: np.full(shape, np.nan) for name in names}
+    arrays = {name: np.full(shape, np.nan) for name in MEMBER_FLOATS}
+    heuristic = {name: np.full(shape, np.nan) for name in MEMBER_FLOATS}
     seeds = np.zeros(shape, dtype=np.int64)
     for record in records:
         i = sweep.radii_um.index(float(record["radius_um"]))
         j = sweep.speeds_bl_per_s.index(float(record["speed_bl_per_s"]))
         k = int(record["replicate"])
         seeds[i, j, k] = int(record["seed"])
-        for name in names[:5]:
-            arrays[name][i, j, k] = float(record[name])
-        counters = record.get("counters", {})
-        arrays["wall_pushbacks"][i, j, k] = float(counters.get("wall_pushbacks", np.nan))
-        arrays["displacement_caps"][i, j, k] = float(counters.get("displacement_caps", np.nan))
-        # records of the first quick run (before particle_steps) counted robot-steps only
-        arrays["particle_steps"][i, j, k] = float(record.get("particle_steps",
-                                                             record.get("robot_steps", np.nan)))
-    successes = np.nansum(arrays["success"], axis=2).astype(int)
-    members = np.sum(np.isfinite(arrays["success"]), axis=2)
-    low = np.zeros(shape[:2])
-    high = np.zeros(shape[:2])
-    for i, j in np.ndindex(*shape[:2]):
-        low[i, j], high[i, j] = wilson_interval(int(successes[i, j]), int(members[i, j]))
-    settled = np.sum(np.isfinite(arrays["time_to_equilibrium_s"]), axis=2)
-    time_eq = _nanmean(arrays["time_to_equilibrium_s"])
-    steps = np.nansum(arrays["particle_steps"], axis=2)
-    pushbacks = np.nansum(arrays["wall_pushbacks"], axis=2)
-    caps = np.nansum(arrays["displacement_caps"], axis=2)
-    rate = np.maximum(pushbacks, caps) / np.maximum(steps, 1)
+        for name, value in member_values(record).items():
+            arrays[name][i, j, k] = value
+        other = record.get("heuristic", {}).get(HEURISTIC)
+        if other is not None:
+            for name, value in member_values({**record, **other}).items():
+                heuristic[name][i, j, k] = value
+            heuristic["cumulative_reward"][i, j, k] = np.nan  # nothing is trained
     radius, speed = np.meshgrid(np.asarray(sweep.radii_um), np.asarray(sweep.speeds_bl_per_s),
                                 indexing="ij")
-    return {
+    table = {
         **{f"member_{name}": value for name, value in arrays.items()},
         "member_seed": seeds,
         "radius_um": np.asarray(sweep.radii_um),
         "speed_bl_per_s": np.asarray(sweep.speeds_bl_per_s),
-        "members": members, "successes": successes,
-        "success_probability": successes / np.maximum(members, 1),
-        "ci_low": low, "ci_high": high,
-        "cumulative_reward": _nanmean(arrays["cumulative_reward"]),
-        "equilibrium_distance_um": _nanmean(arrays["equilibrium_distance_um"]),
-        "time_to_equilibrium_s": time_eq, "settled_members": settled,
-        "wall_pushbacks": pushbacks, "displacement_caps": caps,
-        "flagged": rate > sweep.flag_counter_rate,
+        **point_statistics(arrays, sweep.flag_counter_rate),
         **peclet_numbers(radius, speed),
     }
+    table["interval"] = _interval_names(table["estimator_version"])
+    if np.isfinite(heuristic["success"]).any():
+        table.update({f"heuristic_member_{name}": value for name, value in heuristic.items()})
+        stats = point_statistics(heuristic, sweep.flag_counter_rate)
+        stats["interval"] = _interval_names(stats["estimator_version"])
+        table.update({f"heuristic_{name}": value for name, value in stats.items()})
+    return table
+
+
+def _interval_names(versions: np.ndarray) -> np.ndarray:
+    return np.where(versions >= 2, "wilson", "wilson-conditional-on-one-shared-start").astype(
+        object)
 
 
 def collect(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -157,26 +249,51 @@ def collect(out: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     sweep = load_sweep(out)
     table = tabulate(member_results(out, sweep), sweep)
     with atomic_h5(out / "phase_diagram.h5", to_dict(sweep), seed=sweep.seed) as handle:
-        for name, value in table.items():
-            handle.create_dataset(name, data=value)
+        write_table(handle, table)
         handle.attrs["layout"] = "member arrays [radius, speed, member]; point arrays " \
                                  "[radius, speed]"
-        handle.attrs["estimators"] = __doc__.split("Per point:")[1].strip()
+        handle.attrs["estimators"] = __doc__.split("Per point")[1].strip()
         handle.attrs["code_version"] = code_version()
     write_summary_csv(out / "summary.csv", table)
     return table
 
 
+def write_table(handle: Any, table: dict[str, np.ndarray]) -> None:
+    """The table's arrays as datasets of an open HDF5 file (strings as variable-length)."""
+    import h5py
+
+    for name, value in table.items():
+        value = np.asarray(value)
+        if value.dtype == object:
+            handle.create_dataset(name, data=value.astype(str).astype(object),
+                                  dtype=h5py.string_dtype())
+        else:
+            handle.create_dataset(name, data=value)
+
+
 def write_summary_csv(path: Path, table: dict[str, np.ndarray]) -> None:
+    """One row per point for the learned members, then one per point for run-and-rotate
+    (where the table has it)."""
+    prefixes = [("learned", "")] + ([(HEURISTIC, "heuristic_")]
+                                    if "heuristic_success_probability" in table else [])
+    shared = ("pe_t_water", "pe_r_water", "pe_t_plasma", "pe_r_plasma")
     with atomic_path(path) as tmp, tmp.open("w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=SUMMARY_FIELDS)
         writer.writeheader()
-        for i, radius in enumerate(table["radius_um"]):
-            for j, speed in enumerate(table["speed_bl_per_s"]):
-                row = {"radius_um": float(radius), "speed_bl": float(speed)}
-                for name in SUMMARY_FIELDS[2:]:
-                    value = table[name][i, j]
-                    row[name] = bool(value) if name == "flagged" else (
-                        int(value) if name in ("members", "successes", "settled_members")
-                        else float(value))
-                writer.writerow(row)
+        for policy, prefix in prefixes:
+            for i, radius in enumerate(table["radius_um"]):
+                for j, speed in enumerate(table["speed_bl_per_s"]):
+                    row: dict[str, Any] = {"policy": policy, "radius_um": float(radius),
+                                           "speed_bl": float(speed)}
+                    for name in SUMMARY_FIELDS[3:]:
+                        value = table[name if name in shared else prefix + name][i, j]
+                        if name == "flagged":
+                            row[name] = bool(value)
+                        elif name == "interval":
+                            row[name] = str(value)
+                        elif name in ("members", "successes", "sustained_successes",
+                                      "successful_members", "settled_members"):
+                            row[name] = int(value)
+                        else:
+                            row[name] = float(value)
+                    writer.writerow(row)

@@ -5,6 +5,9 @@ A shard's folder ``DIR/shards/shard_KKKK/`` is a ``RunFolder`` holding
     train/         an ordinary training run folder (resumable)
     deploy/        batch_KKK/summary.json and deploy.h5 of the members' deployments (the
                    batches deployed together in one engine, each written as if alone)
+    heuristic/     summary.json and deploy.h5 of run-and-rotate deployed at each member's
+                   robot from the member's own starts (paired with the learned member,
+                   independent across members)
     progress.json  episodes done (read by the sweep's progress display)
     result.json    one record per member: point, replicate, seed, cumulative training reward,
                    deployment metrics and safety counters
@@ -85,8 +88,10 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
     trainer.train(progress=False, on_episode=report)
     report(sweep.episodes, stage="deploy")
     deployment = deploy_members(sweep, folder / "train", folder / "deploy", scene, device)
+    heuristic = deploy_heuristic(sweep, rows, folder / "heuristic", scene, device)
     records = member_records(rows, folder / "train", deployment, sweep,
-                             deployment_particle_steps(sweep, scene.geometry))
+                             deployment_particle_steps(sweep, scene.geometry),
+                             heuristic=heuristic)
     run.write_json(RunFolder.RESULT, {"shard": index, "code_version": code_version(),
                                       "members": records})
     report(sweep.episodes, stage="done")
@@ -113,16 +118,12 @@ def deploy_members(sweep: SweepConfig, run: Path, out: Path, scene: Any, device:
     outputs are bit for bit those of deploying it alone. An interrupted shard deploys again
     the batches that shared an engine with an unfinished one (``engine_members =
     batch_members``: at most one batch, at the cost of more launches per simulated second)."""
-    from taichi_capillary.deployment.runner import DeployConfig
-
     if batch_members < 1:
         raise ValueError(f"batch_members must be at least 1, got {batch_members}")
     if engine_members is not None and engine_members < 1:
         raise ValueError(f"engine_members must be at least 1 or None, got {engine_members}")
     paths = RunFolder(run).require_checkpoints()
-    config = DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
-                          record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
-                          task=sweep.task, trajectory_envs=0)
+    config = deploy_config(sweep)
     batches = [(out / f"batch_{index:03d}", paths[start:start + batch_members])
                for index, start in enumerate(range(0, len(paths), batch_members))]
     # a batch's summary is written last: a batch with one is complete
@@ -171,29 +172,96 @@ def _deploy_batches(batches: list[tuple[Path, list[Path]]], sweep: SweepConfig,
         write_outputs(folder, {"learned": result}, config, scene, {"learned": spec})
 
 
+HEURISTIC = "run-and-rotate"
+"""The reference policy a shard deploys beside its learned members."""
+
+
+def deploy_heuristic(sweep: SweepConfig, rows: list[dict[str, Any]], out: Path, scene: Any,
+                     device: str) -> dict[str, Any]:
+    """Deploy run-and-rotate at each member's radius and speed, from that member's starts
+    (seeded by the member's seed, as its learned deployment), into ``out``; returns the
+    summary (``out/summary.json``, kept: a complete one is not deployed again)."""
+    from taichi_capillary.deployment.policies import RunAndRotatePolicy
+    from taichi_capillary.deployment.runner import deploy_policy, write_outputs
+    from taichi_capillary.envs.factory import engine_factory
+
+    folder = RunFolder(out)
+    if folder.summary_path.exists():
+        return json.loads(folder.summary_path.read_text())
+    config = deploy_config(sweep)
+    parameters = {"radius_um": [float(r["radius_um"]) for r in rows],
+                  "speed_bl_per_s": [float(r["speed_bl_per_s"]) for r in rows],
+                  "flow_scale": [float(sweep.task.flow_scale)] * len(rows)}
+    names = [f"member_{k:03d}" for k in range(len(rows))]
+    result = deploy_policy(RunAndRotatePolicy(), HEURISTIC, len(rows), scene, config,
+                           engine_factory(scene, device), progress=False,
+                           member_parameters=parameters,
+                           member_seeds=[int(r["seed"]) for r in rows])
+    return write_outputs(out, {HEURISTIC: result}, config, scene,
+                         {HEURISTIC: {"names": names}})
+
+
+def deploy_config(sweep: SweepConfig) -> DeployConfig:
+    """The deployment of a sweep's members: independent starts per member."""
+    from taichi_capillary.deployment.runner import DeployConfig
+
+    return DeployConfig(duration_s=sweep.deploy_duration_s, repeats=1,
+                        record_every_s=sweep.deploy_record_every_s, seed=sweep.seed,
+                        task=sweep.task, trajectory_envs=0)
+
+
+RECORDED_METRICS = ("robots_within_20um", "max_robots_within_20um", "arrived_robots",
+                    "first_success_s", "equilibrium_distance_um", "time_to_equilibrium_s",
+                    "equilibrium_distance_all_um", "time_to_equilibrium_all_s")
+"""Deployment metrics copied into each member record (besides the success flags)."""
+
+
+def deployment_record(entry: dict[str, Any]) -> dict[str, Any]:
+    """A member's deployment metrics as recorded in ``result.json``."""
+    return {"success": bool(entry["success"]),
+            "success_sustained": bool(entry["success_sustained"]),
+            **{name: float(entry[name]) for name in RECORDED_METRICS},
+            "counters": dict(entry.get("counters", {}))}
+
+
 def member_records(rows: list[dict[str, Any]], run: Path, deployment: dict[str, Any],
-                   sweep: SweepConfig, particle_steps: int) -> list[dict[str, Any]]:
-    """Per-member results: plan entry, cumulative reward, deployment metrics and counters."""
+                   sweep: SweepConfig, particle_steps: int,
+                   heuristic: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """Per-member results: plan entry, cumulative reward, deployment metrics and counters
+    (estimator version 2, independent starts), and run-and-rotate's from the same starts."""
+    from taichi_capillary.deployment.metrics import ESTIMATOR_VERSION
     from taichi_capillary.training import read_metrics
 
     table = read_metrics(run)
     policies = deployment["policies"]
     records = []
     for member, row in enumerate(rows):
-        entry = policies[f"member_{member:03d}"]
+        name = f"member_{member:03d}"
         rewards = table["reward"][:, member]
-        records.append({
+        record = {
             **row,
+            "estimator_version": ESTIMATOR_VERSION,
+            "starts": "independent",
             "cumulative_reward": float(np.nansum(rewards)),
             "best_reward": float(np.nanmax(rewards)),
-            "success": bool(entry["success"]),
-            "robots_within_20um": float(entry["robots_within_20um"]),
-            "equilibrium_distance_um": float(entry["equilibrium_distance_um"]),
-            "time_to_equilibrium_s": float(entry["time_to_equilibrium_s"]),
-            "counters": dict(entry.get("counters", {})),
+            **deployment_record(policies[name]),
             "particle_steps": particle_steps,
-        })
+            "robot_steps": robot_steps(sweep),
+        }
+        if heuristic is not None:
+            record["heuristic"] = {HEURISTIC: deployment_record(heuristic["policies"][name])}
+        records.append(record)
     return records
+
+
+def robot_steps(sweep: SweepConfig) -> int:
+    """Robot-steps of one member's deployment: the denominator of the robots' safety-counter
+    rates."""
+    from taichi_capillary.config import from_mapping
+    from taichi_capillary.particles import SystemConfig
+
+    system = from_mapping(SystemConfig, dict(sweep.task.system), n_robots=sweep.task.n_robots)
+    return int(round(sweep.deploy_duration_s / system.dt_s)) * sweep.task.n_robots
 
 
 def deployment_particle_steps(sweep: SweepConfig, geometry: Any) -> int:

@@ -27,7 +27,7 @@ from taichi_capillary.config import ConfigError, to_dict
 from taichi_capillary.io import atomic_h5, code_version, write_json
 from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.plan import SweepConfig
-from taichi_capillary.sweeps.results import tabulate, write_summary_csv
+from taichi_capillary.sweeps.results import tabulate, write_summary_csv, write_table
 
 BATCH_ENVS = 32
 """Environments per deployment batch (points x deployments)."""
@@ -42,10 +42,16 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     """Deploy ``checkpoint`` at every (radius, speed) of ``sweep``; write and return the table."""
     from tqdm import tqdm
 
+    from taichi_capillary.deployment.metrics import ESTIMATOR_VERSION
     from taichi_capillary.deployment.policies import load_checkpoints
     from taichi_capillary.runtime import torch_device
     from taichi_capillary.scene import build_scene
-    from taichi_capillary.sweeps.shard import _configure_threads, deployment_particle_steps
+    from taichi_capillary.sweeps.shard import (
+        _configure_threads,
+        deployment_particle_steps,
+        deployment_record,
+        robot_steps,
+    )
 
     out = Path(out)
     repeats = int(deployments or sweep.members_per_point)
@@ -72,6 +78,7 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
                for i in range(0, len(points), per_batch)]
     records: list[dict[str, Any]] = []
     particle_steps = deployment_particle_steps(sweep, scene.geometry)
+    steps = robot_steps(sweep)
     for index, batch in enumerate(tqdm(batches, desc="transfer", unit="batch",
                                        disable=not progress)):
         folder = RunFolder(out / "batches" / f"batch_{index:04d}")
@@ -87,19 +94,16 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
                     batch_records.append({
                         "point": point, "radius_um": radius, "speed_bl_per_s": speed,
                         "replicate": repeat, "seed": int(sweep.seed),
-                        "cumulative_reward": float("nan"), "success": bool(metrics["success"]),
-                        "robots_within_20um": float(metrics["robots_within_20um"]),
-                        "equilibrium_distance_um": float(metrics["equilibrium_distance_um"]),
-                        "time_to_equilibrium_s": float(metrics["time_to_equilibrium_s"]),
-                        "counters": dict(metrics.get("counters", {})),
-                        "particle_steps": particle_steps})
+                        "estimator_version": ESTIMATOR_VERSION,
+                        "starts": "independent repeats of one policy",
+                        "cumulative_reward": float("nan"), **deployment_record(metrics),
+                        "particle_steps": particle_steps, "robot_steps": steps})
             folder.write_json(BATCH_RECORDS, batch_records)
         records.extend(folder.read_json(BATCH_RECORDS))
     transfer_sweep = dataclasses.replace(sweep, members_per_point=repeats)
     table = tabulate(records, transfer_sweep)
     with atomic_h5(out / "phase_diagram.h5", to_dict(transfer_sweep), seed=sweep.seed) as handle:
-        for name, value in table.items():
-            handle.create_dataset(name, data=value)
+        write_table(handle, table)
         handle.attrs["layout"] = "member arrays [radius, speed, deployment]; point arrays " \
                                  "[radius, speed]"
         handle.attrs["transfer_checkpoint"] = str(checkpoint)
