@@ -1,9 +1,15 @@
 """Figure 2: the phase diagram over robot radius x swim speed, with the Pe = 1 lines.
 
-Panels: a) success probability (colour; the cell's opacity is the success rate, the numbers
-are successes/members), b) cumulative training reward, c) equilibrium distance to the source,
-d) time to equilibrium. Reads DIR/phase_diagram.h5 of sweeps/phase_diagram.py (or of
-sweeps/transfer.py: then panel b is empty, nothing was trained).
+Panels: a) success probability by the paper's rule (>= 8 of 10 robots within 20 µm at some
+time of the deployment; colour, the cell's opacity is the success rate, the numbers are
+successes/members), b) the stricter sustained rule (median count over the last quarter),
+c) run-and-rotate deployed from the members' own starts (where the sweep has it: where it
+succeeds and training does not, the training is to blame; where nothing succeeds, physics),
+d) cumulative training reward, e) equilibrium distance to the source and f) time to
+equilibrium, both over the successful members' arrived robots (empty where no member
+succeeded). Reads DIR/phase_diagram.h5 of sweeps/phase_diagram.py (or of sweeps/transfer.py:
+then panel d is empty, nothing was trained). Result folders of estimator version 1 have no
+"reached" rule: panel a is then empty and panel b holds their success.
 
     python sweeps/phase_diagram.py --preset quick --out runs/quick
     python figures/fig2_phase_diagram.py runs/quick --out fig2.png
@@ -34,29 +40,36 @@ def read(folder: Path) -> dict[str, np.ndarray]:
 def draw(table: dict[str, np.ndarray], out: Path, title: str = "") -> None:
     style.apply()
     radii, speeds = table["radius_um"], table["speed_bl_per_s"]
-    panels = [("success_probability", "a) success probability", style.SEQUENTIAL, (0, 1),
-               "success probability"),
-              ("cumulative_reward", "b) cumulative training reward", style.SEQUENTIAL, None,
-               "reward summed over episodes"),
-              ("equilibrium_distance_um", "c) equilibrium distance (µm)", style.DIVERGING_FREE,
-               None, "distance to the source (µm)"),
-              ("time_to_equilibrium_s", "d) time to equilibrium (s)", style.DIVERGING_FREE,
-               None, "time (s)")]
-    fig, axes = plt.subplots(2, 2, figsize=(9.5, 8), layout="constrained")
-    for ax, (name, label, cmap, limits, unit) in zip(axes.flat, panels, strict=True):
-        values = table[name].T  # rows: speeds
+    # (array, successes, label, colour map, limits, unit)
+    panels = [("success_probability", "successes", "a) success: reached (paper's rule)",
+               style.SEQUENTIAL, (0, 1), "success probability"),
+              ("sustained_probability", "sustained_successes", "b) success: sustained",
+               style.SEQUENTIAL, (0, 1), "success probability"),
+              ("heuristic_success_probability", "heuristic_successes",
+               "c) run-and-rotate: reached", style.SEQUENTIAL, (0, 1), "success probability"),
+              ("cumulative_reward", None, "d) cumulative training reward", style.SEQUENTIAL,
+               None, "reward summed over episodes"),
+              ("equilibrium_distance_um", None, "e) equilibrium distance (µm), successful",
+               style.DIVERGING_FREE, None, "distance to the source (µm)"),
+              ("time_to_equilibrium_s", None, "f) time to equilibrium (s), successful",
+               style.DIVERGING_FREE, None, "time (s)")]
+    fig, axes = plt.subplots(2, 3, figsize=(14, 8), layout="constrained")
+    empty = np.full((len(radii), len(speeds)), np.nan)
+    for ax, (name, count, label, cmap, limits, unit) in zip(axes.flat, panels, strict=True):
+        values = table.get(name, empty).T  # rows: speeds
         finite = np.isfinite(values)
         vmin, vmax = limits or ((np.nanmin(values), np.nanmax(values)) if finite.any()
                                 else (0, 1))
         image = ax.imshow(np.where(finite, values, np.nan), origin="lower", cmap=cmap,
                           vmin=vmin, vmax=vmax, aspect="auto", interpolation="nearest")
-        if name == "success_probability":
+        if count is not None and finite.any():
             alpha = np.clip(0.25 + 0.75 * np.nan_to_num(values), 0, 1)
             image.set_alpha(alpha)
+            members = table["heuristic_members" if name.startswith("heuristic")
+                            else "members"]
             for i in range(len(radii)):
                 for j in range(len(speeds)):
-                    ax.text(i, j, f"{int(table['successes'][i, j])}/"
-                                  f"{int(table['members'][i, j])}",
+                    ax.text(i, j, f"{int(table[count][i, j])}/{int(members[i, j])}",
                             ha="center", va="center", fontsize=7, color="black")
         if not finite.any():
             ax.text(0.5, 0.5, "not available", transform=ax.transAxes, ha="center")

@@ -65,13 +65,18 @@ def main(argv: list[str] | None = None) -> int:
     run_shards(sweep, args.out, executor, progress=not args.no_progress)
     table = collect(args.out)
     print(format_table(table))
+    from taichi_capillary.reproduce.paper_points import comparison_markdown, comparison_rows
+
+    rows = comparison_rows(table)
+    if rows:
+        print("\nthe paper's numbers beside ours:\n" + comparison_markdown(rows))
     print(f"wrote {args.out / 'phase_diagram.h5'} and {args.out / 'summary.csv'}")
     return 0
 
 
 def format_table(table) -> str:
     speeds = table["speed_bl_per_s"]
-    lines = ["success probability (rows: radius um, columns: speed bl/s)",
+    lines = ["success probability, reached rule (rows: radius µm, columns: speed bl/s)",
              "a \\ n " + "".join(f"{v:>7.1f}" for v in speeds)]
     for i, radius in enumerate(table["radius_um"]):
         lines.append(f"{radius:>6.2f}" + "".join(

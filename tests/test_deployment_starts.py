@@ -6,8 +6,8 @@ import torch
 
 from taichi_capillary.deployment.runner import (
     DeployConfig,
-    describe_starts,
     deployment_env_seeds,
+    describe_starts,
 )
 
 

@@ -95,13 +95,14 @@ def test_fig1_takes_the_snapshot_at_the_asked_time(tiny, monkeypatch, tmp_path) 
     assert "at t = 2 s" in titles(axes)[2]
 
 
-def test_fig2_phase_diagram_has_its_four_panels(tiny, monkeypatch, tmp_path) -> None:
+def test_fig2_phase_diagram_has_its_six_panels(tiny, monkeypatch, tmp_path) -> None:
     axes = draw(monkeypatch, "fig2_phase_diagram", [str(tiny / "phase_diagram")],
                 tmp_path / "f.png")
-    assert letters(axes) == ["a", "b", "c", "d"]
-    assert [ax["y"] for ax in axes[4:]] == ["success probability",
-                                            "reward summed over episodes",
-                                            "distance to the source (µm)", "time (s)"]
+    assert letters(axes) == ["a", "b", "c", "d", "e", "f"]
+    assert "reached" in titles(axes)[0] and "sustained" in titles(axes)[1]
+    assert "run-and-rotate" in titles(axes)[2]
+    assert [ax["y"] for ax in axes[6:]] == ["success probability"] * 3 + [
+        "reward summed over episodes", "distance to the source (µm)", "time (s)"]
     check_axes(axes)
 
 

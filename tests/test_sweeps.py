@@ -295,3 +295,21 @@ def test_phase_diagram_figures_draw(tiny_local, tmp_path) -> None:
                         "--out", str(out)], check=True, timeout=120)
         with Image.open(out) as image:
             assert image.size[0] > 600 and image.size[1] > 300
+
+
+def test_paper_points_sit_beside_ours_and_say_whether_they_agree() -> None:
+    from taichi_capillary.reproduce.paper_points import comparison_markdown, comparison_rows
+
+    sweep = sweep_config("paper-slice", members_per_point=3)
+    records = [_record(p, r, v, k, k < (3 if v == 2.5 else 1))
+               for p, (r, v) in enumerate(sweep.points) for k in range(3)]
+    rows = comparison_rows(tabulate(records, sweep))
+    assert [(row["radius_um"], row["speed_bl_per_s"]) for row in rows] == [(1.4, 2.5),
+                                                                          (1.4, 5.0)]
+    best, fast = rows
+    assert best["successes"] == 3 and best["success"] == 1.0
+    # 3/3: Wilson [0.44, 1] holds the paper's 80 %; the fast point has no stated number
+    assert best["agrees"] is True and fast["agrees"] is None
+    assert fast["success"] == pytest.approx(1 / 3)
+    text = comparison_markdown(rows)
+    assert "| (1.4, 2.5) | 80%" in text and "1/3 = 33%" in text

@@ -59,10 +59,19 @@ def measure_system(folders: dict[str, Path]) -> list[str]:
 
 
 def measure_phase_diagram(folders: dict[str, Path]) -> list[str]:
+    from taichi_capillary.reproduce.paper_points import comparison_rows
+
     table = _table(folders["phase_diagram"])
-    return [_smallest_row(table), _best_point(table),
-            f"{int(table['successes'].sum())}/{int(table['members'].sum())} trained members "
-            "succeed over the grid"]
+    lines = [_smallest_row(table), _best_point(table),
+             f"{int(table['successes'].sum())}/{int(table['members'].sum())} trained members "
+             "succeed over the grid"]
+    for row in comparison_rows(table):
+        low, high = row["ci"]
+        lines.append(f"at ({row['radius_um']:g} µm, {row['speed_bl_per_s']:g} bl/s): paper "
+                     f"{row['paper_claim']}; ours {row['successes']}/{row['members']} reached "
+                     f"(95 % CI {low:.0%}-{high:.0%}), sustained {row['sustained']:.0%}, "
+                     f"run-and-rotate {row['run_and_rotate_success']:.0%}")
+    return lines
 
 
 def measure_transfer(folders: dict[str, Path]) -> list[str]:
