@@ -176,7 +176,8 @@ class PopulationActorCritic(nn.Module):
         population: Number of members P.
         observation_dim: Size of one observation.
         n_actions: Number of discrete actions (>= 2).
-        hidden: Hidden layer sizes, shared by actor and critic (SPEC: ``(128, 128)``).
+        hidden: Hidden layer sizes, shared by actor and critic (paper: ``(128, 128)``,
+            docs/model.md#learning).
         seeds: One non-negative integer seed per member.
         initialisation: One of :data:`INITIALISATIONS` (default ``orthogonal``: gain sqrt(2)
             hidden, 0.01 actor head so the first policy is nearly uniform, 1.0 critic head).

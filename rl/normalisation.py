@@ -1,9 +1,9 @@
 """Running observation normalisation, one set of statistics per member (optional extra).
 
 The paper feeds the scaled concentration difference to the networks as it is; this module is the
-switch SPEC section 6 asks for when that is not enough (a ReLU MLP fed inputs of order 1e-3 sits
-at its biases). Each member keeps its own running mean and variance of everything it has seen
-(Chan et al.'s parallel update of Welford's algorithm), so members stay independent, and
+switch docs/model.md#learning asks for when that is not enough (a ReLU MLP fed inputs of order
+1e-3 sits at its biases). Each member keeps its own running mean and variance of everything it
+has seen (Chan et al.'s parallel update of Welford's algorithm), so members stay independent, and
 normalises as ``clamp((x - mean) / sqrt(var + eps), -clip, clip)``. Freeze it (stop calling
 :meth:`~PopulationObservationNormaliser.update`) for deployment and save it with the policy.
 """

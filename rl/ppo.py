@@ -1,4 +1,5 @@
-"""Proximal policy optimisation (SPEC section 6) for a population of P independent trainings.
+"""Proximal policy optimisation for a population of P independent trainings
+(docs/model.md#learning).
 
 Reads top to bottom:
 
@@ -19,8 +20,8 @@ member. With per-member shuffle generators (``rl.member_generators``) member k o
 follows exactly the trajectory of a population of one with the same seed, up to floating-point
 summation order in the batched matrix products.
 
-The loss minimised for each member is (SPEC section 6; the paper states the objective to maximise,
-L_actor - 0.5 L_critic + 0.02 S)::
+The loss minimised for each member is (docs/model.md#learning; the paper states the objective to
+maximise, L_actor - 0.5 L_critic + 0.02 S)::
 
     loss = -L_clip + value_coef * L_huber - entropy_coef * S
 """
@@ -61,7 +62,7 @@ MATMUL_DTYPES = ("float32", "bfloat16")
 
 @dataclasses.dataclass(frozen=True)
 class PPOConfig:
-    """PPO hyperparameters. Defaults are the paper's (SPEC section 6) where it states them.
+    """PPO hyperparameters. Defaults are the paper's (docs/model.md#learning) where it states them.
 
     Epochs and minibatches: this library's default is the paper's code (SwarmRL): 20 full-batch
     epochs per update, one update per 40-decision episode of 10 robots (400 samples per member),

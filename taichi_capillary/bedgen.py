@@ -1,4 +1,4 @@
-"""Deterministic generator of the default capillary bed (SPEC section 2).
+"""Deterministic generator of the default capillary bed (docs/model.md#geometry).
 
 The bed is drawn in "depth" coordinates (µm below the top edge, flow in +depth), then flipped to
 the project's ``[j, i]`` layout with ``j = 0`` at the bottom. Its parts, in drawing order:
@@ -76,7 +76,7 @@ class BedConfig:
     """Where along the capillary zone (0 = top, 1 = bottom) cross-links may attach."""
     link_free_band_um: tuple[float, float] = (84.0, 96.0)
     """Band of heights y (µm, y up) that cross-links avoid, so that a horizontal line in it
-    crosses only the parallel capillaries (SPEC: 4 branches at y = 90 µm)."""
+    crosses only the parallel capillaries (docs/model.md#geometry: 4 branches at y = 90 µm)."""
     venous_level_jitter_um: float = 4.0
     """Uniform jitter (±) of the mirrored venous split levels, in µm."""
     step_um: float = 0.25

@@ -1,4 +1,5 @@
-"""The chemical field f = 1/d_s: geodesic distance from the source(s) through the fluid (SPEC §4).
+"""The chemical field f = 1/d_s: geodesic distance from the source(s) through the fluid
+(docs/model.md#field).
 
 Recipe:
 
@@ -75,7 +76,7 @@ class FieldConfig:
     d is the Euclidean distance. Shrunk to the source's clearance from the walls minus one fine
     cell when that is smaller (so the circle is wall-free), but never below one fine cell."""
     periodic_y: bool = True
-    """Geodesics may cross the periodic y seam (SPEC §4). False only for comparisons."""
+    """Geodesics may cross the periodic y seam (docs/model.md#field). False only for comparisons."""
 
     def __post_init__(self) -> None:
         sources = tuple(self.sources_um)

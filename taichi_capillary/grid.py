@@ -1,4 +1,4 @@
-"""The square lattice every component lives on (SPEC section 1).
+"""The square lattice every component lives on (docs/model.md#units).
 
 One ``Grid`` value (cell counts, cell size, periodicity) is held by the geometry, the flow, the
 chemical field and the particle engine, so that sizes, cell centres and the minimum image are

@@ -1,4 +1,4 @@
-"""Output files: atomic writes and the provenance every output carries (SPEC section 9)."""
+"""Output files: atomic writes and the provenance every output carries (docs/model.md#files)."""
 
 from __future__ import annotations
 

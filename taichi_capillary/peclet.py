@@ -1,4 +1,4 @@
-"""Péclet numbers of the robots and of the chemical (SPEC sections 1 and 8).
+"""Péclet numbers of the robots and of the chemical (docs/model.md#units, #sweeps).
 
 Definitions (σ = 2a is the body length, v = n·σ the swim speed for n body lengths per second):
 
@@ -51,7 +51,8 @@ class PecletConfig:
     chemical_diffusivity_m2_s: float = GLUCOSE_DIFFUSIVITY_M2_S
     """Diffusivity of the chemical in m²/s."""
     flow_fraction_of_swim_speed: float = 0.1
-    """Mean flow speed as a fraction of the robots' swim speed (SPEC §5 default flow scale)."""
+    """Mean flow speed as a fraction of the robots' swim speed (the default flow scale,
+    docs/model.md#particles)."""
 
     def __post_init__(self) -> None:
         require(self.temperature_k > 0, f"temperature_k must be positive, got {self.temperature_k}")

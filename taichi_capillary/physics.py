@@ -1,4 +1,4 @@
-"""Physical constants, Stokes drag and Stokes–Einstein diffusion (SPEC sections 1 and 5).
+"""Physical constants, Stokes drag and Stokes–Einstein diffusion (docs/model.md#units).
 
 One place for the numbers used by the particle engine's configuration, the Péclet numbers, the
 closed forms in ``taichi_capillary.analytic`` and the tests. Every function takes its arguments
@@ -17,11 +17,11 @@ import numpy as np
 BOLTZMANN_J_PER_K = 1.380649e-23
 """Boltzmann constant k_B in J/K (exact, SI 2019)."""
 BODY_TEMPERATURE_K = 310.15
-"""Body temperature, 37 °C, in K (SPEC section 1)."""
+"""Body temperature, 37 °C, in K (docs/model.md#units)."""
 WATER_VISCOSITY_PA_S = 0.89e-3
-"""Viscosity of water as used in the paper, in Pa s (SPEC section 1)."""
+"""Viscosity of water as used in the paper, in Pa s (docs/model.md#units)."""
 PLASMA_VISCOSITY_PA_S = 1.2e-3
-"""Viscosity of blood plasma, in Pa s (SPEC section 1 option)."""
+"""Viscosity of blood plasma, in Pa s (an option, docs/model.md#units)."""
 GLUCOSE_DIFFUSIVITY_M2_S = 7.7e-10
 """Glucose-like chemical diffusivity in m²/s (chemical Péclet number)."""
 MEDIA_PA_S: dict[str, float] = {"water": WATER_VISCOSITY_PA_S, "plasma": PLASMA_VISCOSITY_PA_S}

@@ -1,6 +1,6 @@
-"""Bilinear sampling of cell-centred grids that are periodic in y (SPEC sections 1, 4 and 5):
-the project's one sampler (the chemical field, the flow, the particle engine's wall and flow
-lookups), one ``@ti.func`` stencil and one NumPy twin.
+"""Bilinear sampling of cell-centred grids that are periodic in y (docs/model.md#units, #field,
+#particles): the project's one sampler (the chemical field, the flow, the particle engine's wall
+and flow lookups), one ``@ti.func`` stencil and one NumPy twin.
 
 Convention, shared by the chemical field and the flow field:
 

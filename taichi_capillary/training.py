@@ -1,4 +1,4 @@
-"""Training a population of independent PPO agents on the chemotaxis task (SPEC sections 6, 9).
+"""Training a population of independent PPO agents on the chemotaxis task (docs/model.md#learning).
 
 Member k of a population of P has its own networks, optimiser state, seed and environment(s);
 all members advance in one batched engine and one batched PPO update per episode. A run is a

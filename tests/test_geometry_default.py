@@ -1,4 +1,5 @@
-"""The built-in default bed meets the SPEC section 2 targets; the generator reproduces it."""
+"""The built-in default bed meets the targets of docs/model.md#geometry; the generator reproduces
+it."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Contacts of the largest, fastest robots of the phase-diagram grid (a = 3 µm at 5 bl/s).
 
-SPEC section 5: any softening of the WCA force must stay stronger than the largest swim force,
-so swimmers stop at the distance where the WCA force balances their swim force, instead of
+docs/model.md#particles: any softening of the WCA force must stay stronger than the largest swim
+force, so swimmers stop at the distance where the WCA force balances their swim force, instead of
 passing through each other or sinking into a wall. The balance distance and its thermal spread
 are computed here from the WCA formula and the physical constants, not taken from the engine.
 """
@@ -74,7 +74,7 @@ def test_head_on_robots_stop_where_wca_force_balances_swim_force(taichi_cpu):
     swim = _swim_force_kt_per_um(RADIUS_UM, SPEED_BL_PER_S)
     balance, spread = _balance_and_spread(cutoff, swim)
     assert swim == pytest.approx(352.6, rel=1e-3)
-    assert balance / sigma == pytest.approx(0.749, abs=2e-3)  # SPEC's "about 0.75 sigma"
+    assert balance / sigma == pytest.approx(0.749, abs=2e-3)  # "about 0.75 sigma"
     engine.position_um[:, 0] = torch.tensor([90.0, 90.0], dtype=torch.float64)
     engine.position_um[:, 1] = torch.tensor([97.0, 90.0], dtype=torch.float64)  # 1 µm apart
     engine.orientation_rad[:, 0] = 0.0  # facing each other
@@ -124,7 +124,8 @@ def test_robot_swimming_into_flat_wall_stops_where_wca_force_balances_swim_force
 
 
 def test_default_held_force_exceeds_largest_swim_force_of_the_grid():
-    # SPEC section 5: the grid's largest swimmer is a = 3 µm at 5 bl/s; RBCs have a = 1.5 µm
+    # docs/model.md#particles: the grid's largest swimmer is a = 3 µm at 5 bl/s; RBCs have
+    # a = 1.5 µm
     fraction = SystemConfig().force_extrapolation_fraction
     swim = _swim_force_kt_per_um(3.0, 5.0)
     for cutoff in (6.0, 4.5, 3.0):  # robot-robot, robot-RBC, robot-wall

@@ -1,4 +1,5 @@
-"""Statistical physics of the engine against closed forms (SPEC section 5), and wall safety.
+"""Statistical physics of the engine against closed forms (docs/model.md#particles), and wall
+safety.
 
 The first two checks use 3 % bands (standard errors 0.4-0.7 %). The diffusion-coefficient check
 estimates D_t and D_r themselves (D_r = -ln<cos dtheta> / t at D_r t = 1, where a band on

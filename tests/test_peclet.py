@@ -1,4 +1,4 @@
-"""Péclet numbers against numbers worked out by hand from the SPEC constants."""
+"""Péclet numbers against numbers worked out by hand from the constants of docs/model.md#units."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from taichi_capillary.peclet import (
 
 
 def test_thermal_energy_at_body_temperature_is_the_spec_value() -> None:
-    # 1.380649e-23 J/K × 310.15 K = 4.28208e-21 J (SPEC: 4.282e-21 J).
+    # 1.380649e-23 J/K × 310.15 K = 4.28208e-21 J (docs/model.md#units: 4.282e-21 J).
     assert thermal_energy_j() == pytest.approx(4.28208e-21, rel=1e-5)
 
 

@@ -1,4 +1,4 @@
-"""Analyses of trained policies (SPEC section 8): what the policies do, as clusters of
+"""Analyses of trained policies (docs/model.md#analysis): what the policies do, as clusters of
 behaviour with phenotype names (``strategies``).
 
 Layer: composes ``deployment`` (checkpoint evaluation), ``sweeps`` (member results) and ``envs``;

@@ -1,6 +1,6 @@
-"""Strategy analysis (SPEC section 8, the paper's Figure 3): cluster the trained policies by what
-they do, name the clusters, and measure whether strategy depends on the robot or predicts
-success.
+"""Strategy analysis (docs/model.md#analysis, the paper's Figure 3): cluster the trained policies
+by what they do, name the clusters, and measure whether strategy depends on the robot or
+predicts success.
 
 Steps (``analyse``), each deterministic for ``StrategyConfig.seed``:
 

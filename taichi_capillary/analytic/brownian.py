@@ -1,4 +1,4 @@
-"""Closed forms for overdamped (active) Brownian motion in 2-D (SPEC sections 1 and 5).
+"""Closed forms for overdamped (active) Brownian motion in 2-D (docs/model.md#units, #particles).
 
 Friction of a sphere of radius a: gamma_t = 6 pi mu a, gamma_r = 8 pi mu a^3; D = kT / gamma.
 Units: radius in µm, viscosity in Pa s, temperature in K; D_t in µm^2/s, D_r in 1/s. The

@@ -1,4 +1,4 @@
-"""Force-driven flow in a straight channel between two walls (SPEC section 3, notes section 4).
+"""Force-driven flow in a straight channel between two walls (docs/model.md#flow).
 
 A channel of ``width`` fluid cells has half-way walls on the outer faces of its first and last
 cell, so the wall-to-wall distance is ``width`` and cell i (0-based) has its centre at

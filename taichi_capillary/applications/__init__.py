@@ -1,2 +1,2 @@
 """Applications of trained swarms: multi-source tasks, blocking and unblocking, leak rates
-(SPEC section 8)."""
+(docs/model.md#applications)."""

@@ -1,5 +1,5 @@
 """Blockages for the unblocking task: where they sit, how they are packed, when one is cleared,
-and the flow their particles feel (SPEC section 8).
+and the flow their particles feel (docs/model.md#applications).
 
 * Sites (``arrangement_sites``): "horizontal" puts n sites side by side, at the centres of the
   first n vessels (left to right) crossing one height; "vertical" puts n sites one above the

@@ -1,6 +1,6 @@
 """Blocking: robots sent to a chemical source in every vessel at one height close the vessels.
 
-Set-up (SPEC section 8): one source at the centre of each vessel cross-section at
+Set-up (docs/model.md#applications): one source at the centre of each vessel cross-section at
 ``source_y_um`` (``applications.sources.vessel_centre_sources``), the field f = sum_k 1/d_k;
 N robots of radius a deployed without learning (a trained member transferred to other radii,
 or the heuristic run-and-rotate policy); the flow that moves the particles is the free flow.
@@ -116,7 +116,7 @@ PRESETS: dict[str, dict[str, Any]] = {
               "leak": {"flux_tolerance": 1e-4}},
 }
 """Named presets: "tiny" (tests, seconds of simulated time), "quick" (about 10-15 min on two
-busy cores), "paper" (SPEC section 8 radii, long deployments)."""
+busy cores), "paper" (docs/model.md#applications: radii, long deployments)."""
 
 
 def blocking_preset(name: str, **overrides: Any) -> BlockingConfig:

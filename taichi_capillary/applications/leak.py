@@ -103,7 +103,10 @@ class LeakSolver:
     Args:
         mask: uint8 [ny, nx], 1 = fluid (the healthy bed).
         dx_um: cell size in µm.
-        viscosity_lu, force_lu, depth_lu, precision: the flow's lattice settings.
+        viscosity_lu: lattice viscosity of the flow.
+        force_lu: body-force density of the flow (lattice units, along -y).
+        depth_lu: slab depth of the depth friction (lattice units), None for pure 2-D flow.
+        precision: "f64" or "f32" populations.
         config: cut and solver settings.
     """
 

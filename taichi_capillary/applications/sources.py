@@ -1,4 +1,4 @@
-"""Chemical sources for multi-source tasks (SPEC sections 3 and 8).
+"""Chemical sources for multi-source tasks (docs/model.md#applications).
 
 Sources are points ``(x_um, y_um)`` in the simulation frame (x across the bed, y along the periodic
 direction, origin at the bottom-left corner). ``vessel_centre_sources`` finds them from the

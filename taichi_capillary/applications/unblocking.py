@@ -1,4 +1,5 @@
-"""Unblocking: robots clear plugs of bonded blockage particles (SPEC section 8, paper Fig. 4c-f).
+"""Unblocking: robots clear plugs of bonded blockage particles (docs/model.md#applications,
+paper Fig. 4c-f).
 
 For each arrangement ("vertical": plugs one above the other in one vessel, "horizontal": plugs
 side by side in neighbouring vessels at one height, see ``blockages.arrangement_sites``):

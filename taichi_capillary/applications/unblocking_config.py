@@ -59,7 +59,8 @@ class UnblockingConfig:
     speed_bl_per_s: float = 2.5
     """Robot swim speed in body lengths per second (paper: 2.5)."""
     flow_scale: float = 0.1
-    """Mean free-flow speed as a fraction of the robots' swim speed (SPEC: 0.1)."""
+    """Mean free-flow speed as a fraction of the robots' swim speed (paper: 0.1;
+    docs/model.md#particles)."""
     policy: str = HEURISTIC_POLICY
     """"run-and-rotate" (the heuristic of ``deployment.policies``) or the path of a member
     checkpoint (.pt) of a trained policy."""

@@ -40,7 +40,7 @@ def register(subparsers) -> None:
         help="write the built-in default capillary bed as a 1-bit PNG",
         description=(
             "Generate the deterministic default bed (504 x 464 px, 200 µm wide, periodic in y; "
-            "SPEC section 2) and write it as a 1-bit PNG (white = fluid, row 0 = top). The "
+            "docs/model.md#geometry) and write it as a 1-bit PNG (white = fluid, row 0 = top). The "
             "generator settings, code version and seed go into the PNG's text chunks. With the "
             "default seed the result equals the bed shipped in taichi_capillary/data."),
     )

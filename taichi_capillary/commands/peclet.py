@@ -51,7 +51,7 @@ def register(subparsers) -> None:
     parser.add_argument("--flow", type=Path, default=None,
                         help="flow.h5 for the chemical Péclet number of the flow")
     parser.add_argument("--flow-fraction", type=float, default=0.1,
-                        help="mean flow speed as a fraction of the swim speed (SPEC default)")
+                        help="mean flow speed as a fraction of the swim speed (the paper's)")
     parser.add_argument("--diffusivity-m2-s", type=float, default=GLUCOSE_DIFFUSIVITY_M2_S,
                         help="diffusivity of the chemical in m²/s")
     parser.set_defaults(func=run_peclet)

@@ -50,7 +50,7 @@ def register(subparsers) -> None:
                         help="robot actions: all idle, all translate, all rotate CCW, or random "
                              "(uniform over the four actions, redrawn every --decision-s)")
     parser.add_argument("--decision-s", type=float, default=0.1,
-                        help="interval between random actions (SPEC: 0.1 s = 50 steps)")
+                        help="interval between random actions (paper: 0.1 s = 50 steps)")
     parser.add_argument("--duration-s", type=float, default=10.0, help="simulated time in s")
     parser.add_argument("--record-every-s", type=float, default=0.1,
                         help="interval between recorded frames in s")
@@ -146,8 +146,8 @@ def run(args: argparse.Namespace) -> int:
         flow = cached_flow(geometry, depth_um=DEFAULT_DEPTH_UM, arch=arch,
                            progress=not args.no_progress)
     engine = ParticleEngine(config, geometry, flow, None, args.envs, device=torch_device())
-    # independent environments: each gets its own seed derived from --seed (SPEC section 5),
-    # the same derivation as training
+    # independent environments: each gets its own seed derived from --seed
+    # (docs/model.md#particles), the same derivation as training
     env_seed = env_seeds(args.seed, args.envs)
     engine.set_env_parameters(seed=env_seed)
     engine.reset()

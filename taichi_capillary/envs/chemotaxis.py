@@ -1,4 +1,4 @@
-"""The chemotaxis task of SPEC section 6 on the batched particle engine.
+"""The chemotaxis task (docs/model.md#learning) on the batched particle engine.
 
 Each of the ``n_envs`` environments holds ``n_robots`` robots (plus passive red blood cells) in
 one capillary bed. Every decision (0.1 s = 50 engine steps) each robot observes the change of

@@ -1,4 +1,5 @@
-"""Capillary geometry: a fluid mask on a square lattice (SPEC sections 1 and 2), split by job.
+"""Capillary geometry: a fluid mask on a square lattice (docs/model.md#units, #geometry), split
+by job.
 
 * ``value``: the ``Geometry`` value (mask ``[j, i]``, row 0 at the bottom, its ``Grid``), the
   default bed's size, ``mask_digest``;

@@ -1,4 +1,4 @@
-"""Clean-up of a fluid mask for a y-periodic, x-walled lattice (SPEC section 2).
+"""Clean-up of a fluid mask for a y-periodic, x-walled lattice (docs/model.md#geometry).
 
 x edges are walled, wall specks filled, the periodic seam checked, non-percolating fluid dropped.
 ``LoaderConfig`` holds the loading and clean-up settings; ``CleanReport`` says what changed.
@@ -18,7 +18,7 @@ from taichi_capillary.geometry.value import Geometry, GeometryError, as_fluid
 
 @dataclass(frozen=True)
 class LoaderConfig:
-    """How an image becomes a fluid mask and how it is cleaned (SPEC section 2)."""
+    """How an image becomes a fluid mask and how it is cleaned (docs/model.md#geometry)."""
 
     threshold: float = 0.5
     """Pixels lighter than this fraction of full grey are fluid (before ``invert``)."""

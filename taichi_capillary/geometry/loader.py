@@ -1,4 +1,5 @@
-"""Loading geometries: any binarised image, the built-in default bed, or a name (SPEC section 2).
+"""Loading geometries: any binarised image, the built-in default bed, or a name
+(docs/model.md#geometry).
 
 The default bed is read from the PNG shipped in ``taichi_capillary/data`` (produced by
 ``taichi_capillary.bedgen``).
@@ -39,7 +40,7 @@ def _grey_fraction(image) -> np.ndarray:
 
 def load_image_mask(path: str | Path,
                     config: LoaderConfig | None = None) -> tuple[Geometry, CleanReport]:
-    """Load a binarised image as a cleaned ``Geometry`` (SPEC section 2).
+    """Load a binarised image as a cleaned ``Geometry`` (docs/model.md#geometry).
 
     Light pixels (grey fraction above ``config.threshold``) are fluid unless ``config.invert``.
     Image row 0 is the top of the domain. The pixel size is ``config.um_per_px``, or

@@ -1,4 +1,4 @@
-"""The geometry value: a fluid mask on the lattice, row j = 0 at the bottom (SPEC section 1).
+"""The geometry value: a fluid mask on the lattice, row j = 0 at the bottom (docs/model.md#units).
 
 The mask is stored ``[j, i]`` with row ``j = 0`` at the BOTTOM of the domain (y up), ``1`` = fluid.
 Image files have row 0 at the top; ``Geometry.from_image_rows`` / ``to_image_rows`` convert.
@@ -19,7 +19,8 @@ DEFAULT_DX_UM = DEFAULT_WIDTH_UM / 504
 DEFAULT_BED_RESOURCE = "default_bed.png"
 """File name of the shipped default bed inside ``taichi_capillary/data``."""
 DEFAULT_SOURCE_UM: tuple[float, float] = (119.0, 175.0)
-"""The paper's training source (x, y) in µm, in a vessel of the default bed (SPEC §6)."""
+"""The paper's training source (x, y) in µm, in a vessel of the default bed
+(docs/model.md#field)."""
 
 
 class GeometryError(ValueError):
