@@ -277,13 +277,15 @@ def test_transfer_deploys_one_policy_at_every_point(tiny_local, tmp_path) -> Non
     assert table["members"].shape == (2, 2)
     np.testing.assert_array_equal(table["members"], 2)
     assert np.all(np.isnan(table["cumulative_reward"]))
-    assert np.all(np.isfinite(table["equilibrium_distance_um"]))
+    # all-robot distances (the tiny policy need not succeed anywhere, and the equilibrium
+    # distance proper is over successful members only)
+    assert np.all(np.isfinite(table["equilibrium_distance_all_um"]))
     # Distances differ between points: the robots really changed size and speed.
-    assert len(np.unique(np.round(table["member_equilibrium_distance_um"], 6))) > 1
+    assert len(np.unique(np.round(table["member_equilibrium_distance_all_um"], 6))) > 1
     again = run_transfer(checkpoint, sweep, tmp_path / "transfer", deployments=2, threads=2,
                          progress=False)
-    np.testing.assert_array_equal(again["member_equilibrium_distance_um"],
-                                  table["member_equilibrium_distance_um"])
+    np.testing.assert_array_equal(again["member_equilibrium_distance_all_um"],
+                                  table["member_equilibrium_distance_all_um"])
 
 
 def test_phase_diagram_figures_draw(tiny_local, tmp_path) -> None:
