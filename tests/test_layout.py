@@ -21,7 +21,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("geometry", "grid", "sampling", "bedgen", "peclet"),
     ("io", "runs", "config", "physics", "runtime", "analytic", "__init__"),
 )
-"""Layers of ``taichi_capillary`` from the top (the README's layout table shows the same). A
+"""Layers of ``taichi_capillary`` from the top (docs/architecture.md shows the same). A
 module may import its own layer and the layers below; the package root (``__init__``, which
 holds ``__version__``) is the bottom."""
 LAYER_OF = {name: depth for depth, names in enumerate(LAYERS) for name in names}
@@ -90,8 +90,8 @@ def _modules() -> list[Path]:
 def test_every_module_has_a_layer() -> None:
     unplaced = sorted({_component(".".join(p.relative_to(ROOT).with_suffix("").parts))
                        for p in _modules()} - set(LAYER_OF))
-    assert not unplaced, (f"put {unplaced} into LAYERS in tests/test_layout.py and the README's "
-                          "layout table")
+    assert not unplaced, (f"put {unplaced} into LAYERS in tests/test_layout.py and the layer "
+                          "table of docs/architecture.md")
 
 
 def test_modules_import_only_their_layer_or_below() -> None:
@@ -136,11 +136,11 @@ def test_no_taichi_init_at_import() -> None:
                         raise AssertionError(f"module-level ti.init in {path}")
 
 
-def _readme_commands() -> list[list[str]]:
-    """The command paths of the README's command table (``capillary geometry info ...`` ->
-    ["geometry", "info"])."""
+def _documented_commands() -> list[list[str]]:
+    """The command paths of the command table in docs/commands.md (``capillary geometry info
+    ...`` -> ["geometry", "info"])."""
     commands = []
-    for line in (ROOT / "README.md").read_text().splitlines():
+    for line in (ROOT / "docs" / "commands.md").read_text().splitlines():
         if line.startswith("| `capillary "):
             words = line.split("`")[1].split()[1:]
             path = []
@@ -153,10 +153,10 @@ def _readme_commands() -> list[list[str]]:
     return commands
 
 
-def test_cli_help_lists_every_readme_command_and_each_explains_itself(capsys) -> None:
+def test_cli_help_lists_every_documented_command_and_each_explains_itself(capsys) -> None:
     from taichi_capillary.cli import build_parser
 
-    commands = _readme_commands()
+    commands = _documented_commands()
     assert len(commands) >= 11 and ["geometry", "info"] in commands and ["deploy"] in commands
     parser = build_parser()
     listed = parser.format_help()
