@@ -20,6 +20,7 @@ import numpy as np
 
 from taichi_capillary.config import require, to_dict
 from taichi_capillary.grid import OnGrid
+from taichi_capillary.physics import BODY_TEMPERATURE_K, WATER_VISCOSITY_PA_S, thermal_energy_j
 
 DEFAULT_DEPTH_UM = 7.94
 """Depth of the paper's slab (20 lattice units at 200/504 µm per pixel)."""
@@ -263,3 +264,36 @@ def load_flow(path: str | os.PathLike[str]) -> FlowField:
             history=handle["convergence"][()] if "convergence" in handle else np.zeros((0, 4)),
             config=config,
         )
+
+
+def lattice_force_kt_per_um(force_lu: np.ndarray | float, mean_speed_um_s: float,
+                            mean_speed_lu: float, viscosity_lu: float, depth_um: float,
+                            viscosity_pa_s: float | None = None,
+                            temperature_k: float | None = None) -> np.ndarray:
+    """A 2-D lattice force (``lbm.momentum``, per lattice unit of depth) in kT/µm.
+
+    The simulation scales the steady LB flow to physical speeds by one factor,
+    s = ``mean_speed_um_s`` / ``mean_speed_lu`` (the free flow's mean speed over fluid cells
+    becomes ``flow_scale`` x swim speed). The LB flow is a Stokes flow (Re ~ 1e-3; with TRT
+    3/16 the steady field depends on g / nu only), so forces scale with the same factor: a
+    lattice force per unit depth is F_lu = rho0 nu_lu u_lu Phi with Phi set by the geometry
+    alone, the physical one mu U Phi, hence F / L_z = F_lu mu s / nu_lu (rho0 = 1; no dx
+    enters). ``depth_um`` is L_z, the depth each 2-D disc stands for: a modelling choice to
+    state with the result. With the depth friction the 2-D field is the slab's mid-plane and
+    its pressure the slab's. L_z = the slab depth h (``DEFAULT_DEPTH_UM``) makes each disc a
+    column through the slab: a plug sealing a vessel of width W carries dp W h, the pressure
+    drop on the vessel's whole cross-section, on its 2-D discs alone. L_z = 2a makes each disc
+    one sphere of a column of h / 2a of them sharing that load: the like-for-like value against
+    a bond or a swim force acting on one particle. Defaults: water (0.89 mPa s) at 37 °C.
+    """
+    viscosity_pa_s = WATER_VISCOSITY_PA_S if viscosity_pa_s is None else viscosity_pa_s
+    temperature_k = BODY_TEMPERATURE_K if temperature_k is None else temperature_k
+    for name, value in (("mean_speed_lu", mean_speed_lu), ("viscosity_lu", viscosity_lu),
+                        ("depth_um", depth_um), ("viscosity_pa_s", viscosity_pa_s),
+                        ("temperature_k", temperature_k)):
+        require(value > 0, f"{name} must be positive, got {value}")
+    require(mean_speed_um_s >= 0, f"mean_speed_um_s must be >= 0, got {mean_speed_um_s}")
+    speed_scale_m_s = mean_speed_um_s * 1e-6 / mean_speed_lu
+    newtons = (np.asarray(force_lu, dtype=np.float64) * viscosity_pa_s * speed_scale_m_s
+               / viscosity_lu * depth_um * 1e-6)
+    return newtons / thermal_energy_j(temperature_k) * 1e-6
