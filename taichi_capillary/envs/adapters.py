@@ -18,6 +18,7 @@ import numpy as np
 
 from taichi_capillary.envs.chemotaxis import ACTION_NAMES, ChemotaxisConfig, ChemotaxisEnv
 from taichi_capillary.envs.factory import make_env
+from taichi_capillary.envs.registration import missing_framework
 
 
 def _make_core(scene: Any, config: ChemotaxisConfig, device: str,
@@ -44,17 +45,28 @@ def _spaces(bound: float):
     return observation, spaces.Discrete(len(ACTION_NAMES))
 
 
-try:  # PettingZoo is optional: only the adapter needs it.
+# The frameworks are optional (the ``gym`` extra): without them the classes still import, and
+# building one says which extra to install.
+try:
     from pettingzoo import ParallelEnv as _ParallelBase
-except ImportError:  # pragma: no cover - exercised only without pettingzoo
+except ImportError:  # exercised only without pettingzoo
     _ParallelBase = object
 
 try:
     import gymnasium as _gymnasium
 
     _GymBase = _gymnasium.Env
-except ImportError:  # pragma: no cover
+except ImportError:  # exercised only without gymnasium
     _GymBase = object
+
+
+def _require_frameworks(what: str, *modules: str) -> None:
+    """Raise an ImportError naming the ``gym`` extra when one of ``modules`` is missing."""
+    import importlib.util
+
+    for module in modules:
+        if importlib.util.find_spec(module) is None:
+            raise missing_framework(what, module)
 
 
 class ChemotaxisParallelEnv(_ParallelBase):
@@ -64,6 +76,7 @@ class ChemotaxisParallelEnv(_ParallelBase):
 
     def __init__(self, scene: Any = None, config: ChemotaxisConfig | None = None,
                  device: str = "cpu") -> None:
+        _require_frameworks("ChemotaxisParallelEnv", "pettingzoo", "gymnasium")
         config = config or ChemotaxisConfig()
         self.core, bound = _make_core(scene, config, device)
         self.possible_agents = [f"robot_{k}" for k in range(config.n_robots)]
@@ -114,6 +127,7 @@ class ChemotaxisGymEnv(_GymBase):
 
     def __init__(self, scene: Any = None, config: ChemotaxisConfig | None = None,
                  device: str = "cpu") -> None:
+        _require_frameworks("ChemotaxisGymEnv", "gymnasium")
         config = dataclasses.replace(config or ChemotaxisConfig(), n_robots=1)
         self.core, bound = _make_core(scene, config, device)
         self.observation_space, self.action_space = _spaces(bound)

@@ -70,9 +70,11 @@ import torch
 try:
     from gymnasium.vector import AutoresetMode, VectorEnv
     from gymnasium.vector.utils import batch_space
-except ImportError as error:  # pragma: no cover - exercised only without gymnasium
-    raise ImportError("ChemotaxisVectorEnv needs gymnasium>=1.1 (AutoresetMode): pip install "
-                      "'gymnasium>=1.1' (it is in the package's [test] extra)") from error
+except ImportError as error:  # exercised only without gymnasium
+    from taichi_capillary.envs.registration import EXTRA_HINT
+
+    raise ImportError(f"ChemotaxisVectorEnv needs gymnasium>=1.1 (AutoresetMode): {EXTRA_HINT}"
+                      ) from error
 
 from taichi_capillary.envs.adapters import _make_core, _spaces
 from taichi_capillary.envs.chemotaxis import (
