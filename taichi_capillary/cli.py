@@ -21,6 +21,7 @@ import sys
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from taichi_capillary import __version__, commands
+from taichi_capillary.commands._common import add_examples, formatter
 from taichi_capillary.config import ConfigError
 
 
@@ -31,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
             "Simulate chemotactic microrobots in blood capillaries and train them with PPO. "
             "Run 'capillary COMMAND --help' for the options of each command."
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=formatter(),
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -40,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         module = importlib.import_module(f"{commands.__name__}.{info.name}")
         module.register(subparsers)
+    add_examples(parser)
     return parser
 
 

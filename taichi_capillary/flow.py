@@ -19,11 +19,9 @@ from typing import Any
 import numpy as np
 
 from taichi_capillary.config import require, to_dict
+from taichi_capillary.constants import DEFAULT_DEPTH_UM  # re-exported: the slab depth
 from taichi_capillary.grid import OnGrid
 from taichi_capillary.physics import BODY_TEMPERATURE_K, WATER_VISCOSITY_PA_S, thermal_energy_j
-
-DEFAULT_DEPTH_UM = 7.94
-"""Depth of the paper's slab (20 lattice units at 200/504 µm per pixel)."""
 
 
 def um_to_lattice(length_um: float, dx_um: float) -> float:

@@ -14,16 +14,14 @@ import math
 
 import numpy as np
 
-BOLTZMANN_J_PER_K = 1.380649e-23
-"""Boltzmann constant k_B in J/K (exact, SI 2019)."""
-BODY_TEMPERATURE_K = 310.15
-"""Body temperature, 37 °C, in K (docs/model.md#units)."""
-WATER_VISCOSITY_PA_S = 0.89e-3
-"""Viscosity of water as used in the paper, in Pa s (docs/model.md#units)."""
-PLASMA_VISCOSITY_PA_S = 1.2e-3
-"""Viscosity of blood plasma, in Pa s (an option, docs/model.md#units)."""
-GLUCOSE_DIFFUSIVITY_M2_S = 7.7e-10
-"""Glucose-like chemical diffusivity in m²/s (chemical Péclet number)."""
+# The numbers live in ``constants`` (no imports: the command line's --help reads them there);
+# they are re-exported here.
+from taichi_capillary.constants import BODY_TEMPERATURE_K as BODY_TEMPERATURE_K
+from taichi_capillary.constants import BOLTZMANN_J_PER_K as BOLTZMANN_J_PER_K
+from taichi_capillary.constants import GLUCOSE_DIFFUSIVITY_M2_S as GLUCOSE_DIFFUSIVITY_M2_S
+from taichi_capillary.constants import PLASMA_VISCOSITY_PA_S as PLASMA_VISCOSITY_PA_S
+from taichi_capillary.constants import WATER_VISCOSITY_PA_S as WATER_VISCOSITY_PA_S
+
 MEDIA_PA_S: dict[str, float] = {"water": WATER_VISCOSITY_PA_S, "plasma": PLASMA_VISCOSITY_PA_S}
 """The named media and their viscosities in Pa s."""
 

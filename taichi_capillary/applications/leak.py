@@ -26,59 +26,17 @@ from typing import Any
 
 import numpy as np
 
+from taichi_capillary.applications.leak_config import LEAK_STARTS as LEAK_STARTS
+from taichi_capillary.applications.leak_config import LeakConfig
 from taichi_capillary.config import require, to_dict
 from taichi_capillary.geometry.measurements import fluid_runs
 from taichi_capillary.grid import Grid
-
-LEAK_STARTS = ("populations", "pressure")
-"""``lbm.resolve.START_MODES``, repeated here so that building a LeakConfig does not import the
-LB solver (and Taichi); a test checks the two agree."""
 
 RASTER_RULE = ("solid disc per particle: a cell is solid when its centre lies within the "
                "particle radius of the particle centre (minimum image in y), and the cell "
                "containing the centre is always solid; full walls with half-way bounce-back")
 Configuration = tuple[np.ndarray, np.ndarray]
 """(centres_um [n, 2] as (x, y), radii_um [n]) of the particles of one configuration."""
-
-
-@dataclass(frozen=True)
-class LeakConfig:
-    """How leak rates are measured."""
-
-    cut_y_um: float = 90.0
-    """Height of the cut (µm): the flux crosses the upper face of the row containing it."""
-    flux_tolerance: float = 1e-4
-    """Relative error allowed on the cut flux of each re-solve (``stop_rule = "cut_flux"``)."""
-    free_tolerance: float = 1e-6
-    """Steady-state tolerance of the free (healthy) solve (the default rule of ``lbm``, with
-    the same extrapolation as the re-solves)."""
-    extrapolation_depth: int = 16
-    """Reduced-rank extrapolation depth of the re-solves (0: plain time stepping)."""
-    max_steps: int = 50_000
-    """Step cap per solve; a solve that reaches it is reported with converged = False."""
-    batch_size: int = 8
-    """Configurations advanced together in one batched lattice."""
-    start: str = "pressure"
-    """Warm start of the re-solves (``lbm.resolve_steady_batch``): "pressure" (the free
-    populations plus the Darcy-network pressure change of the discs and its corrections,
-    ``lbm.pressure_start``: 0.61x the time and 0.46x the steps of "populations" on a batch of 4
-    configurations of 6 robots on the default bed, ``benchmarks/leak_start.py``) or
-    "populations" (the free populations transferred to the new mask)."""
-
-    def __post_init__(self) -> None:
-        require(np.isfinite(self.cut_y_um), f"cut_y_um must be finite, got {self.cut_y_um}")
-        require(self.flux_tolerance > 0,
-                f"flux_tolerance must be > 0 (e.g. 1e-4), got {self.flux_tolerance}")
-        require(self.free_tolerance > 0,
-                f"free_tolerance must be > 0 (e.g. 1e-6), got {self.free_tolerance}")
-        require(self.extrapolation_depth == 0 or 2 <= self.extrapolation_depth <= 64,
-                f"extrapolation_depth must be 0 or 2..64, got {self.extrapolation_depth}")
-        require(isinstance(self.max_steps, int) and self.max_steps >= 100,
-                f"max_steps must be an integer >= 100, got {self.max_steps!r}")
-        require(isinstance(self.batch_size, int) and self.batch_size >= 1,
-                f"batch_size must be a positive integer, got {self.batch_size!r}")
-        require(self.start in LEAK_STARTS,
-                f"start must be one of {LEAK_STARTS}, got {self.start!r}")
 
 
 @dataclass(frozen=True)

@@ -36,17 +36,17 @@ def register(subparsers) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--config", type=Path,
                         help="TOML file with StrategyConfig values (grid, rules, k range, ...)")
-    parser.add_argument("--seed", type=int, help="seed of k-means, t-SNE, bootstraps (default 0)")
-    parser.add_argument("--k-min", type=int, help="smallest k tried (default 2)")
-    parser.add_argument("--k-max", type=int, help="largest k tried (default 15)")
+    parser.add_argument("--seed", type=int, help="seed of k-means, t-SNE, bootstraps (default: 0)")
+    parser.add_argument("--k-min", type=int, help="smallest k tried (default: 2)")
+    parser.add_argument("--k-max", type=int, help="largest k tried (default: 15)")
     parser.add_argument("--perplexity", type=float,
-                        help="t-SNE perplexity (default 30, capped at (n - 1)/3)")
-    parser.add_argument("--bootstraps", type=int, help="bootstrap resamples (default 100)")
+                        help="t-SNE perplexity (default: 30, capped at (n - 1)/3)")
+    parser.add_argument("--bootstraps", type=int, help="bootstrap resamples (default: 100)")
     parser.add_argument("--permutations", type=int,
-                        help="permutations of the null distributions (default 200)")
+                        help="permutations of the null distributions (default: 200)")
     parser.add_argument("--features", choices=["probability", "hellinger"],
                         help="what is clustered: the probabilities or their square roots "
-                        "(default probability)")
+                        "(default: probability)")
     parser.add_argument("--threads", type=int, default=1,
                         help="CPU threads for scikit-learn and torch")
     parser.set_defaults(func=run_strategies)

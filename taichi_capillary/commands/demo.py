@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"      wrote {flow_plot}")
 
     print(f"[2/4] training {args.population} members for {args.episodes} episodes "
-          f"(a = 1.4 um, 2.5 body lengths/s)")
+          f"(a = 1.4 µm, 2.5 body lengths/s)")
     train_config = TrainConfig(population=args.population, episodes=args.episodes,
                                seed=args.seed)
     trainer = Trainer(train_config, out / "train", scene, device=torch_device())
@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
     random = groups["random"]["mean_equilibrium_distance_all_um"]
     verdict = "beat" if learned < random else "did NOT beat"
     print(f"learned policies {verdict} random: mean equilibrium distance of all robots "
-          f"{learned:.1f} um vs {random:.1f} um; learned success fraction "
-          f"{groups['learned']['success_fraction']:.2f} (reached 8 of 10 within 20 um)")
+          f"{learned:.1f} µm vs {random:.1f} µm; learned success fraction "
+          f"{groups['learned']['success_fraction']:.2f} (reached 8 of 10 within 20 µm)")
     print(f"demo finished in {time.perf_counter() - started:.0f} s; results in {out}")
     return 0

@@ -17,7 +17,7 @@ def register(subparsers) -> None:
             "Deploy every member of a training run (batched), one checkpoint, or a heuristic "
             "policy (random: uniform actions; run-and-rotate: translate when the observation is "
             "positive, rotate otherwise) for DURATION seconds without learning. Writes "
-            "DIR/summary.json (success, robots within 20 um, equilibrium distance, time to "
+            "DIR/summary.json (success, robots within 20 µm, equilibrium distance, time to "
             "equilibrium, and the estimator used) and DIR/deploy.h5 (distances over time, "
             "sampled trajectories). Distances are measured to the nearest of the chemical "
             "sources the field is computed for: the checkpoint's training sources, or those "
@@ -41,7 +41,7 @@ def register(subparsers) -> None:
     parser.add_argument("--duration-s", type=float, default=7200.0, help="simulated time")
     parser.add_argument("--robots", type=int, default=None,
                         help="robots per deployment (default: checkpoint's, or 10); success "
-                             "needs 80 %% of them within 20 um (8 of 10)")
+                             "needs 80 %% of them within 20 µm (8 of 10)")
     parser.add_argument("--repeats", type=int, default=1, help="deployments per policy")
     parser.add_argument("--record-every-s", type=float, default=1.0,
                         help="interval of recorded distances")
@@ -57,7 +57,7 @@ def register(subparsers) -> None:
                         "checkpoint's training geometry, else default)")
     parser.add_argument("--flow", default=None, help="flow.h5 (default: solved, cached)")
     parser.add_argument("--source", type=source_position_um, action="append", metavar="X,Y",
-                        help="a chemical source (x, y) in um, origin at the bottom-left, y up; "
+                        help="a chemical source (x, y) in µm, origin at the bottom-left, y up; "
                              "repeat for several (field: sum of 1/d_k unless the scene says "
                              "combine = nearest; scoring: distance to the nearest source). "
                              "Default: the checkpoint's training sources, else (119, 175)")
@@ -89,8 +89,12 @@ def run(args: argparse.Namespace) -> int:
 
 def format_table(summary: dict) -> str:
     """A readable table of the per-policy metrics."""
-    lines = [f"{'policy':<22}{'reached':>9}{'sustained':>10}{'within 20um':>13}"
-             f"{'eq. dist (um)':>15}{'t_eq (s)':>10}{'all robots (um)':>17}"]
+    metrics = summary.get("config", {}).get("metrics", {})
+    required = metrics.get("required_robots", 8)
+    radius = metrics.get("success_radius_um", 20.0)
+    robots = summary.get("config", {}).get("task", {}).get("n_robots", 10)
+    lines = [f"{'policy':<22}{'reached':>9}{'sustained':>10}{f'within {radius:g} µm':>13}"
+             f"{'eq. dist (µm)':>15}{'t_eq (s)':>10}{'all robots (µm)':>17}"]
     for name, entry in summary["policies"].items():
         lines.append(f"{name:<22}{str(entry['success']):>9}"
                      f"{str(entry.get('success_sustained', '?')):>10}"
@@ -98,15 +102,16 @@ def format_table(summary: dict) -> str:
                      f"{entry['equilibrium_distance_um']:>15.1f}"
                      f"{entry['time_to_equilibrium_s']:>10.0f}"
                      f"{entry.get('equilibrium_distance_all_um', float('nan')):>17.1f}")
-    lines.append("reached: >= 8 of 10 robots within 20 um at some time; sustained: median count "
-                 "over the last quarter >= 8; eq. dist and t_eq over the robots that arrived")
+    lines.append(f"reached: >= {required} of {robots} robots within {radius:g} µm at some time; "
+                 f"sustained: median count over the last quarter >= {required}; eq. dist and "
+                 "t_eq over the robots that arrived")
     for group, entry in summary.get("groups", {}).items():
         lines.append(f"[{group}] success fraction {entry['success_fraction']:.2f} over "
                      f"{entry['members']} polic{'y' if entry['members'] == 1 else 'ies'}; "
                      f"counters {json.dumps(entry['safety_counters'])}")
     if summary.get("sources_um"):
         sources = ", ".join(f"({x:g}, {y:g})" for x, y in summary["sources_um"])
-        lines.append(f"sources (um): {sources}")
+        lines.append(f"sources (µm): {sources}")
     if summary.get("flow_converged") is False:
         lines.append("WARNING: the flow did not converge (allowed by --allow-unconverged-flow)")
     lines.append(f"estimator: {summary['estimator']}")

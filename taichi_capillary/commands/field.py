@@ -6,8 +6,6 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
-
 from taichi_capillary.commands._common import formatter, source_position_um
 
 
@@ -53,6 +51,8 @@ def register(subparsers) -> None:
 
 
 def _geometry(args: argparse.Namespace):
+    import numpy as np
+
     from taichi_capillary.geometry import Geometry
 
     if args.flow is not None:
@@ -85,6 +85,8 @@ def _geometry(args: argparse.Namespace):
 
 
 def run_field(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from taichi_capillary.field import FieldConfig, compute_field, save_field
     from taichi_capillary.geometry import DEFAULT_SOURCE_UM
 
@@ -120,6 +122,7 @@ def run_field(args: argparse.Namespace) -> int:
 def plot_field(field, path: Path) -> None:
     """Draw log10 f with the walls in grey, distance contours every 20 µm and the sources."""
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 from taichi_capillary.commands._common import add_group, formatter
 
 _INFO_Y_UM = 90.0
@@ -17,7 +15,7 @@ def _add_loader_arguments(parser: argparse.ArgumentParser) -> None:
                                       "light pixels are fluid, image row 0 is the top")
     size = parser.add_mutually_exclusive_group()
     size.add_argument("--width-um", type=float, default=None,
-                      help="domain width in µm (sets the pixel size; default 200/504 µm per px)")
+                      help="domain width in µm (sets the pixel size; default: 200/504 µm per px)")
     size.add_argument("--um-per-px", type=float, default=None, help="pixel size in µm")
     parser.add_argument("--threshold", type=float, default=0.5,
                         help="pixels lighter than this fraction of full grey are fluid")
@@ -141,6 +139,8 @@ def run_default(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from taichi_capillary.geometry import (
         fluid_fraction,
         percolating_fluid,

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from taichi_capillary.commands._common import add_arch_argument, add_group, formatter
-from taichi_capillary.flow import DEFAULT_DEPTH_UM
+from taichi_capillary.constants import DEFAULT_DEPTH_UM
 
 
 def _depth(text: str) -> float | None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from taichi_capillary.applications.leak import LeakConfig
+from taichi_capillary.applications.leak_config import LeakConfig
 from taichi_capillary.commands._common import add_arch_argument, formatter
 
 
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     report = leak_report(solver, results, labels, origin)
     write_json(args.out, report)
     branches = ", ".join(f"{b['leak']:.3f}" for b in report["branches"])
-    print(f"leak through y = {args.cut_y:g} um over {len(results)} configuration(s): total "
+    print(f"leak through y = {args.cut_y:g} µm over {len(results)} configuration(s): total "
           f"{report['total']:.4f} (std {report['total_std']:.4f}); vessels left to right: "
           f"{branches}")
     print(f"wrote {args.out}")

@@ -15,7 +15,7 @@ def register(subparsers) -> None:
             "Reads DIR/deploy.h5 of 'capillary deploy' and writes a movie of one stored "
             "environment: robots (sky blue, a tick along their orientation) and RBCs "
             "(vermilion) at their true sizes over the flow-speed map, the sources with their "
-            "20 um circle, a clock, and beside it each robot's distance to the source. RBCs "
+            "20 µm circle, a clock, and beside it each robot's distance to the source. RBCs "
             "appear only when the deployment recorded them (capillary deploy "
             "--record-particles-every-s 1). The deployment's frames are sampled evenly to fill "
             "--seconds at --fps. .gif is written with Pillow; .mp4 needs imageio-ffmpeg "

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from taichi_capillary.commands._common import formatter
-from taichi_capillary.physics import BODY_TEMPERATURE_K, GLUCOSE_DIFFUSIVITY_M2_S
+from taichi_capillary.constants import BODY_TEMPERATURE_K, GLUCOSE_DIFFUSIVITY_M2_S
 
 
 def _numbers(values: list[str], name: str) -> list[float]:
@@ -51,7 +51,7 @@ def register(subparsers) -> None:
     parser.add_argument("--flow", type=Path, default=None,
                         help="flow.h5 for the chemical Péclet number of the flow")
     parser.add_argument("--flow-fraction", type=float, default=0.1,
-                        help="mean flow speed as a fraction of the swim speed (the paper's)")
+                        help="mean flow speed as a fraction of the swim speed, as in the paper")
     parser.add_argument("--diffusivity-m2-s", type=float, default=GLUCOSE_DIFFUSIVITY_M2_S,
                         help="diffusivity of the chemical in m²/s")
     parser.set_defaults(func=run_peclet)

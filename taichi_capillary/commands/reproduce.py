@@ -9,7 +9,7 @@ from taichi_capillary.commands._common import formatter
 
 
 def register(subparsers) -> None:
-    from taichi_capillary.reproduce import PRESETS, STAGES
+    from taichi_capillary.reproduce.stages import PRESETS, STAGES
 
     parser = subparsers.add_parser(
         "reproduce", help="run every stage at one scale, draw every figure, write a report",
@@ -32,8 +32,8 @@ def register(subparsers) -> None:
     parser.add_argument("--executor", choices=["local", "ray", "slurm"], default="local",
                         help="executor of the phase-diagram sweep")
     parser.add_argument("--workers", type=int,
-                        help="sweep shards at once (local; default one per core, one thread "
-                             "each)")
+                        help="sweep shards at once (local executor; default: one per core, "
+                             "one thread each)")
     parser.add_argument("--threads", type=int, help="CPU threads per process")
     parser.add_argument("--reuse", action="append", default=[], metavar="STAGE=FOLDER",
                         type=stage_folder, help="use an existing complete folder for a stage")

@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 from taichi_capillary.commands._common import add_arch_argument, formatter
-from taichi_capillary.physics import BODY_TEMPERATURE_K, WATER_VISCOSITY_PA_S
+from taichi_capillary.constants import BODY_TEMPERATURE_K, WATER_VISCOSITY_PA_S
 
 POLICIES = ("idle", "translate", "rotate", "random")
 
@@ -45,7 +45,7 @@ def register(subparsers) -> None:
     group = parser.add_mutually_exclusive_group()
     group.add_argument("--rbc-count", type=int, help="RBCs per environment")
     group.add_argument("--rbc-fraction", type=float,
-                       help="RBC area fraction of the lumen (default 0.15)")
+                       help="RBC area fraction of the lumen (default: 0.15)")
     parser.add_argument("--policy", choices=POLICIES, default="idle",
                         help="robot actions: all idle, all translate, all rotate CCW, or random "
                              "(uniform over the four actions, redrawn every --decision-s)")

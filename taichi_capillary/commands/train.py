@@ -22,18 +22,18 @@ def register(subparsers) -> None:
         formatter_class=formatter(),
     )
     parser.add_argument("--config", type=Path, help="TOML file with the run configuration")
-    parser.add_argument("--radius-um", type=float, help="robot radius a in µm (default 1.4)")
+    parser.add_argument("--radius-um", type=float, help="robot radius a in µm (default: 1.4)")
     parser.add_argument("--speed-bl", type=float,
-                        help="swim speed in body lengths per second (default 2.5)")
-    parser.add_argument("--population", type=int, help="independent trainings (default 30)")
-    parser.add_argument("--episodes", type=int, help="episodes per training (default 10000)")
-    parser.add_argument("--seed", type=int, help="root seed (default 0)")
+                        help="swim speed in body lengths per second (default: 2.5)")
+    parser.add_argument("--population", type=int, help="independent trainings (default: 30)")
+    parser.add_argument("--episodes", type=int, help="episodes per training (default: 10000)")
+    parser.add_argument("--seed", type=int, help="root seed (default: 0)")
     parser.add_argument("--normalise-observations", action="store_true", default=None,
                         help="normalise observations with each member's running mean and "
                              "variance (saved in checkpoints, applied at deployment; the paper "
                              "feeds raw observations)")
     parser.add_argument("--initialisation", choices=["orthogonal", "lecun_normal"],
-                        help="network weight initialisation (default orthogonal; lecun_normal "
+                        help="network weight initialisation (default: orthogonal; lecun_normal "
                              "is the flax default of the paper's SwarmRL code)")
     parser.add_argument("--geometry", help="'default' or a binarised image (default: default)")
     parser.add_argument("--flow",

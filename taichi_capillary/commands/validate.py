@@ -12,7 +12,7 @@ import argparse
 import importlib
 import time
 
-from taichi_capillary.commands._common import add_group, formatter
+from taichi_capillary.commands._common import add_arch_argument, add_group, formatter
 
 TARGETS: dict[str, tuple[str, str]] = {
     "lbm": ("lattice-Boltzmann solver: Poiseuille (f64, f32), Brinkman, row-flux conservation",
@@ -27,8 +27,7 @@ def register(subparsers) -> None:
                                   formatter_class=formatter())
         parser.add_argument("--quick", action="store_true", help="fewer cases")
         parser.add_argument("--threads", type=int, default=None, help="CPU threads for Taichi")
-        parser.add_argument("--arch", choices=["auto", "cpu", "cuda"], default="cpu",
-                            help="Taichi backend")
+        add_arch_argument(parser)
         if name == "lbm":
             parser.add_argument("--no-network", action="store_true",
                                 help="skip the row-flux check on the default bed (slowest case)")

@@ -38,13 +38,10 @@ from taichi_capillary.reproduce.report import (
     render_html,
     render_markdown,
 )
+from taichi_capillary.reproduce.stages import PRESETS, STAGES
 from taichi_capillary.runs import RunFolder
 from taichi_capillary.sweeps.shard import shard_complete
 
-PRESETS = ("tiny", "quick", "paper")
-"""Scales of ``capillary reproduce`` (the sweep presets of ``sweeps/plan.py``)."""
-STAGES = ("phase_diagram", "transfer", "strategies", "deployment", "blocking", "unblocking")
-"""Stages in the order they run."""
 FIGURES = len(FIGURE_STAGES)
 """Figures and movies drawn (``figure_commands``)."""
 MARKER = "REPRODUCE_COMPLETE.json"
