@@ -149,8 +149,13 @@ def test_checkpoints_are_chosen_from_the_members(tiny) -> None:
     distances = [abs(m["radius_um"] - 1.4) / 1.4 + abs(m["speed_bl_per_s"] - 2.5) / 2.5
                  for m in pool]
     assert by_path[transfer]["radius_um"] == pool[int(np.argmin(distances))]["radius_um"]
-    assert by_path[showcase]["equilibrium_distance_um"] == min(
-        m["equilibrium_distance_um"] for m in pool)
+    # smallest equilibrium distance of the arrived robots; members without arrivals (NaN)
+    # compare by their all-robot distance
+    def distance(m):
+        value = m["equilibrium_distance_um"]
+        return value if np.isfinite(value) else m["equilibrium_distance_all_um"]
+
+    assert distance(by_path[showcase]) == min(distance(m) for m in pool)
 
 
 def test_figure_is_current_only_when_newer_than_its_inputs(tmp_path) -> None:
