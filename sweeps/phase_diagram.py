@@ -31,7 +31,8 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_grid_arguments(parser)
     parser.add_argument("--members-per-shard", type=int,
-                        help="members trained together in one process")
+                        help="members trained together in one process (default: the preset's, "
+                             "lowered so that every local worker gets a shard)")
     parser.add_argument("--executor", choices=EXECUTORS, default="local",
                         help="local processes, Ray tasks or a SLURM array (submitit)")
     parser.add_argument("--workers", type=int,
@@ -51,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from taichi_capillary.sweeps import ExecutorConfig, collect, run_shards
+    from taichi_capillary.sweeps.executors import balance_shards
 
     args = build_parser().parse_args(argv)
     sweep = sweep_from_arguments(args, members_per_shard=args.members_per_shard)
@@ -59,6 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                               ray_address=args.ray_address, slurm_partition=args.slurm_partition,
                               slurm_time_min=args.slurm_time_min,
                               slurm_cpus_per_task=args.slurm_cpus_per_task)
+    if args.members_per_shard is None:  # no idle cores: at least one shard per local worker
+        sweep = balance_shards(sweep, args.out, executor)
     print(f"{len(sweep.points)} points x {sweep.members_per_point} members = "
           f"{len(sweep.members())} trainings of {sweep.episodes} episodes in "
           f"{len(sweep.shards())} shards -> {args.out}", file=sys.stderr)

@@ -315,3 +315,22 @@ def test_paper_points_sit_beside_ours_and_say_whether_they_agree() -> None:
     assert fast["success"] == pytest.approx(1 / 3)
     text = comparison_markdown(rows)
     assert "| (1.4, 2.5) | 80%" in text and "1/3 = 33%" in text
+
+
+def test_a_small_sweep_is_spread_over_every_local_worker(tmp_path) -> None:
+    from taichi_capillary.sweeps.executors import balance_shards, prepare_folder
+
+    sweep = sweep_config("quick", radii_um=(0.5, 1.4), speeds_bl_per_s=(0.5, 2.5),
+                         members_per_point=4)  # 16 members: one shard of 24
+    assert len(sweep.shards()) == 1
+    two = ExecutorConfig(workers=2)
+    balanced = balance_shards(sweep, tmp_path / "new", two)
+    assert balanced.members_per_shard == 8 and len(balanced.shards()) == 2
+    # the members and their seeds are the same, only grouped differently
+    assert balanced.members() == sweep.members()
+    assert balance_shards(sweep, tmp_path / "new", ExecutorConfig(workers=1)) == sweep
+    assert balance_shards(sweep, tmp_path / "new", ExecutorConfig(workers=2, arch="cuda")) \
+        == sweep
+    # a folder holding a sweep keeps its split, whatever this machine has
+    prepare_folder(sweep, tmp_path / "old")
+    assert balance_shards(sweep, tmp_path / "old", two).members_per_shard == 24

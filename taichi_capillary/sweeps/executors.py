@@ -95,6 +95,33 @@ def usable_cores() -> int:
     return os.cpu_count() or 1
 
 
+def balance_shards(sweep: SweepConfig, out: Path, executor: ExecutorConfig) -> SweepConfig:
+    """``sweep`` with its members spread over at least one shard per local worker.
+
+    A local CPU sweep with fewer shards than workers would leave cores idle (a lone two-thread
+    shard keeps both cores busy only in the engine; two one-thread shards train about 1.7x the
+    member-episodes per second on 2 cores), so ``members_per_shard`` is lowered to
+    ceil(members / workers). A folder that already holds a sweep keeps its own split, so a
+    sweep continued on another machine finds its shards. Results do not depend on the split:
+    a member's seed follows from its point and replicate only."""
+    import dataclasses
+    import math
+
+    path = out / "sweep.json"
+    if path.exists():
+        saved = json.loads(path.read_text()).get("config", {})
+        if "members_per_shard" in saved:
+            return dataclasses.replace(sweep, members_per_shard=int(saved["members_per_shard"]))
+        return sweep
+    if executor.executor != "local" or executor.arch != "cpu":
+        return sweep
+    members = len(sweep.members())
+    workers = executor.local_workers(members)
+    if len(sweep.shards()) >= workers:
+        return sweep
+    return dataclasses.replace(sweep, members_per_shard=max(1, math.ceil(members / workers)))
+
+
 def prepare_folder(sweep: SweepConfig, out: Path) -> None:
     """Write ``sweep.json``, or check that the folder holds this same sweep."""
     path = out / "sweep.json"
