@@ -68,6 +68,9 @@ markdown_extensions:
   - pymdownx.inlinehilite
   - pymdownx.superfences
 
+extra_css:
+  - stylesheets/extra.css
+
 extra_javascript:
   - javascripts/mathjax.js
   - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
@@ -82,7 +85,10 @@ plugins:
             docstring_style: google
             show_source: false
             show_root_heading: true
-            show_root_full_path: false
+            show_root_full_path: true
+            show_labels: false
+            show_symbol_type_heading: true
+            show_symbol_type_toc: true
             members_order: source
             heading_level: 2
             merge_init_into_class: true
