@@ -166,7 +166,9 @@ def run_info(args: argparse.Namespace) -> int:
                                 f"y-seam)"),
         ("seam mismatch", f"{seam} columns"),
         ("vessel width p5/p50/p95", f"{p5:.2f} / {p50:.2f} / {p95:.2f} µm"),
-        (f"vessels crossing y = {args.y_um:g} µm",
+        (f"vessels crossing y = {args.y_um:g} µm"
+         + ("" if 0 <= args.y_um < geometry.height_um else
+            f" (= {args.y_um % geometry.height_um:g} µm, periodic)"),
          f"{len(runs)}: " + ", ".join(f"x {a:.1f}-{b:.1f}" for a, b in runs)),
     ]
     print(_table(rows))
