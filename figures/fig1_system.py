@@ -125,7 +125,8 @@ def snapshot_panel(fig, ax, data: MovieData, frame: int) -> None:
 
 
 def actions_panel(ax) -> None:
-    """The four actions (SPEC: translate, rotate CCW, rotate CW, idle) and the observation."""
+    """The four actions (translate, rotate CCW, rotate CW, idle; docs/model.md#learning) and
+    the observation."""
     ax.set_xlim(0, 4)
     ax.set_ylim(-0.2, 2.6)
     ax.set_aspect("equal")

@@ -1,5 +1,6 @@
 """Blocking sweep: N robots x radius, sources at the centre of every vessel at y = 90 µm, leak
-rate per vessel and in total (SPEC section 8; library: ``taichi_capillary.applications.blocking``).
+rate per vessel and in total (docs/model.md#applications; library:
+``taichi_capillary.applications.blocking``).
 
 Writes DIR/blocking.json (settings, table of the settled leak per N and radius with its spread
 over repeats, the policy's name, code version) and DIR/blocking.h5 (arrays); each robot count is

@@ -1,1 +1,1 @@
-"""Deployment of policies without learning, and its metrics (SPEC section 7)."""
+"""Deployment of policies without learning, and its metrics (docs/model.md#deployment)."""

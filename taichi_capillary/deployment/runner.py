@@ -1,4 +1,4 @@
-"""Deployment runs: a policy acts for a long time without learning (SPEC section 7)."""
+"""Deployment runs: a policy acts for a long time without learning (docs/model.md#deployment)."""
 
 from __future__ import annotations
 

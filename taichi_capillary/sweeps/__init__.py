@@ -1,4 +1,4 @@
-"""Phase-diagram sweeps and model transfer (SPEC section 8): plan, shards, executors, results.
+"""Phase-diagram sweeps and model transfer (docs/model.md#sweeps): plan, shards, executors, results.
 
 Sits beside ``training`` and ``deployment`` in the layers (it composes them); the thin
 scripts in the top-level ``sweeps/`` folder call it.

@@ -1,4 +1,5 @@
-"""Phase-diagram sweeps: the configuration, its presets and the plan of shards (SPEC section 8).
+"""Phase-diagram sweeps: the configuration, its presets and the plan of shards
+(docs/model.md#sweeps).
 
 A sweep trains ``members_per_point`` independent PPO agents at every (radius, speed) point of a
 grid, deploys each member's best checkpoint and reports success per point. The unit of work is
@@ -9,8 +10,8 @@ in, however the sweep is split and whichever executor runs it.
 
 Presets:
 
-* ``paper``: SPEC section 8 exactly, 7 radii x 8 speeds x 30 members, 10,000 episodes, 2 h
-  deployments.
+* ``paper``: the paper's protocol exactly (docs/model.md#sweeps), 7 radii x 8 speeds x 30
+  members, 10,000 episodes, 2 h deployments.
 * ``quick``: 4 radii x 4 speeds x 3 members, 2,000 episodes, 30-min deployments: the corners
   and the middle of the paper's grid, about an hour end to end on a 2-core machine.
 * ``paper-slice``: the paper's protocol (10,000 episodes, 2 h deployments) at the two contested
@@ -33,9 +34,9 @@ from taichi_capillary.scene import SceneConfig
 from taichi_capillary.training import Member, TrainConfig
 
 PAPER_RADII_UM = (0.5, 0.9, 1.4, 1.8, 2.2, 2.6, 3.0)
-"""SPEC section 8: robot radii of the phase diagram."""
+"""The paper's robot radii of the phase diagram."""
 PAPER_SPEEDS_BL_PER_S = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0)
-"""SPEC section 8: swim speeds (body lengths per second) of the phase diagram."""
+"""The paper's swim speeds (body lengths per second) of the phase diagram."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""Model transfer: one trained policy deployed at every point of a sweep's grid (SPEC section 8).
+"""Model transfer: one trained policy deployed at every point of a sweep's grid
+(docs/model.md#sweeps).
 
 The robots' radius and speed change from point to point; the policy does not. Each point gets
 ``deployments`` independent deployments (``SweepConfig.members_per_point`` by default: 30 in
