@@ -334,3 +334,18 @@ def test_a_small_sweep_is_spread_over_every_local_worker(tmp_path) -> None:
     # a folder holding a sweep keeps its split, whatever this machine has
     prepare_folder(sweep, tmp_path / "old")
     assert balance_shards(sweep, tmp_path / "old", two).members_per_shard == 24
+
+
+def test_a_folder_of_an_older_version_continues_unless_a_value_changed(tmp_path) -> None:
+    from taichi_capillary.sweeps.executors import prepare_folder
+
+    sweep = _tiny()
+    prepare_folder(sweep, tmp_path)
+    path = tmp_path / "sweep.json"
+    saved = json.loads(path.read_text())
+    del saved["config"]["flag_counter_rate"]  # a key added after the folder was written
+    del saved["config"]["scene"]["depth_um"]
+    path.write_text(json.dumps(saved))
+    prepare_folder(sweep, tmp_path)  # same sweep: the missing keys have their defaults
+    with pytest.raises(ConfigError, match="different sweep"):
+        prepare_folder(_tiny(flag_counter_rate=0.5), tmp_path)

@@ -128,13 +128,25 @@ def prepare_folder(sweep: SweepConfig, out: Path) -> None:
     resolved = json.loads(json.dumps(to_dict(sweep)))
     if path.exists():
         saved = json.loads(path.read_text())
-        if saved.get("config") != resolved:
+        if _with_defaults(saved.get("config")) != resolved:
             raise ConfigError(f"{out} holds a different sweep; use another --out or the same "
                               f"options as before (see {path})")
         return
     out.mkdir(parents=True, exist_ok=True)
     write_json(path, {"config": resolved, "code_version": code_version(),
                       "shards": len(sweep.shards()), "members": len(sweep.members())})
+
+
+def _with_defaults(saved: Any) -> Any:
+    """A saved sweep configuration resolved again: keys added to the configs since it was
+    written take their defaults, so a folder of an older version continues (the same sweep,
+    as long as the new keys keep their defaults)."""
+    from taichi_capillary.config import from_mapping
+
+    try:
+        return json.loads(json.dumps(to_dict(from_mapping(SweepConfig, dict(saved)))))
+    except (ConfigError, TypeError, ValueError):
+        return saved
 
 
 class ProgressMonitor:
