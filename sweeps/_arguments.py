@@ -1,4 +1,8 @@
-"""Command-line options shared by the sweep scripts (grid, preset, config file)."""
+"""Command-line options shared by the sweep scripts (grid, preset, config file, geometry).
+
+The geometry options (``--geometry``, ``--um-per-px``/``--width-um``, ``--invert``,
+``--threshold``) are the CLI's own (``taichi_capillary.commands._common``), so they are spelled
+and checked the same everywhere."""
 
 from __future__ import annotations
 
@@ -6,6 +10,8 @@ import argparse
 import tomllib
 from pathlib import Path
 from typing import Any
+
+from taichi_capillary.commands._common import add_geometry_arguments, image_options
 
 
 def float_list(text: str) -> tuple[float, ...]:
@@ -38,7 +44,11 @@ def add_grid_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--deploy-duration-s", type=float,
                         help="simulated seconds of each deployment (paper: 7200)")
     parser.add_argument("--seed", type=int, help="root seed")
-    parser.add_argument("--geometry", help="'default' or a binarised image")
+    add_geometry_arguments(
+        parser, default=None,
+        help_text="'default' (the built-in bed) or a binarised image file, one pixel per "
+                  "lattice cell, image row 0 at the top, light = fluid unless --invert "
+                  "(default: the config file's [scene] geometry, else default)")
     parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
 
 
@@ -51,8 +61,11 @@ def sweep_from_arguments(args: argparse.Namespace, **extra: Any):
             raise SystemExit(f"config file {args.config} does not exist")
         with args.config.open("rb") as handle:
             values = tomllib.load(handle)
+    scene = {**values.get("scene", {}), **image_options(args)}
     if args.geometry is not None:
-        values["scene"] = {**values.get("scene", {}), "geometry": args.geometry}
+        scene["geometry"] = args.geometry
+    if scene:
+        values["scene"] = scene
     return sweep_config(args.preset, values, radii_um=args.radii, speeds_bl_per_s=args.speeds,
                         members_per_point=args.members, episodes=args.episodes,
                         deploy_duration_s=args.deploy_duration_s, seed=args.seed, **extra)

@@ -25,6 +25,11 @@ from typing import Any
 from taichi_capillary.config import ConfigError, require, to_dict
 from taichi_capillary.flow import DEFAULT_DEPTH_UM
 from taichi_capillary.geometry import DEFAULT_SOURCE_UM
+from taichi_capillary.geometry.cleanup import check_image_reading
+
+IMAGE_READING = ("um_per_px", "width_um", "invert", "threshold")
+"""The ``SceneConfig`` keys that say how an image geometry is read (pixel size, invert,
+threshold); recorded with every output and compared before a checkpoint is deployed."""
 
 
 @dataclass(frozen=True)
@@ -32,7 +37,22 @@ class SceneConfig:
     """Where the geometry, flow and chemical field come from."""
 
     geometry: str = "default"
-    """"default" for the built-in bed, or the path of a binarised image."""
+    """"default" for the built-in bed, or the path of a binarised image (one pixel = one
+    lattice cell, image row 0 at the top; read with ``um_per_px``/``width_um``, ``invert`` and
+    ``threshold``)."""
+    um_per_px: float | None = None
+    """Pixel size of an image geometry in µm. Give this or ``width_um``, or neither: then the
+    pixel size is the built-in bed's, 200/504 µm (the default bed accepts only that size)."""
+    width_um: float | None = None
+    """Domain width of an image geometry in µm; the pixel size becomes ``width_um`` / the
+    image width in px. Instead of ``um_per_px``, never with it."""
+    invert: bool = False
+    """An image geometry with dark vessels on a light background: dark pixels are fluid
+    (without it light pixels are). Only for image files."""
+    threshold: float = 0.5
+    """Grey level between wall and fluid in an image geometry, as a fraction of full scale,
+    strictly between 0 and 1 (dimensionless): lighter pixels are fluid, or darker ones with
+    ``invert``. Only for image files."""
     flow: str | None = None
     """Path of a ``flow.h5`` from ``capillary lbm solve``; None solves it (cached)."""
     depth_um: float | None = DEFAULT_DEPTH_UM
@@ -49,6 +69,7 @@ class SceneConfig:
     refusing it; the scene then warns and records ``flow_converged: false``."""
 
     def __post_init__(self) -> None:
+        check_image_reading(self.threshold, self.invert, self.um_per_px, self.width_um)
         require(self.upscale >= 1, "upscale must be a positive integer")
         require(self.combine in ("sum", "nearest"), "combine must be 'sum' or 'nearest'")
         require(len(self.sources_um) >= 1, "at least one chemical source is needed")
@@ -108,19 +129,41 @@ def cached_flow(geometry: Any, depth_um: float | None, arch: str = "auto",
 
 
 def scene_geometry(config: SceneConfig) -> Any:
-    """The geometry of a scene, without solving its flow (cheap)."""
+    """The geometry of a scene, without solving its flow (cheap).
+
+    With ``config.flow`` the mask and pixel size come from the flow file; a ``um_per_px`` or
+    ``width_um`` given beside it must agree with the file's.
+
+    Raises:
+        FileNotFoundError: the flow file does not exist.
+        ConfigError: a pixel size that disagrees with the flow file's.
+        GeometryError: an image the loader rejects (see ``resolve_geometry``).
+    """
     from taichi_capillary.geometry import Geometry, resolve_geometry
 
     if config.flow is not None:
         import h5py
+        import numpy as np
 
         if not Path(config.flow).exists():
             raise FileNotFoundError(f"flow file {config.flow} does not exist; make one with "
                                     f"'capillary lbm solve --out {config.flow}'")
         with h5py.File(config.flow, "r") as handle:
-            return Geometry(handle["mask"][...].astype("uint8"), float(handle.attrs["dx_um"]),
-                            name=str(config.flow))
-    return resolve_geometry(None if config.geometry == "default" else config.geometry)
+            geometry = Geometry(handle["mask"][...].astype("uint8"),
+                                float(handle.attrs["dx_um"]), name=str(config.flow))
+        for name, given, held in (("um_per_px", config.um_per_px, geometry.dx_um),
+                                  ("width_um", config.width_um, geometry.width_um)):
+            if given is not None and not np.isclose(given, held, rtol=1e-9, atol=0.0):
+                raise ConfigError(
+                    f"{name} = {given:g} µm disagrees with the flow file {config.flow} "
+                    f"({held:.6g} µm, dx {geometry.dx_um:.6g} µm per px): the flow file "
+                    f"carries its mask and pixel size, so drop {name} or solve the flow "
+                    "again at this size ('capillary lbm solve --geometry IMAGE "
+                    f"--{name.replace('_', '-')} {given:g} --out flow.h5')")
+        return geometry
+    return resolve_geometry(None if config.geometry == "default" else config.geometry,
+                            width_um=config.width_um, um_per_px=config.um_per_px,
+                            invert=config.invert, threshold=config.threshold)
 
 
 def build_scene(config: SceneConfig = SceneConfig(), arch: str = "auto",
@@ -177,6 +220,8 @@ def describe(scene: Scene) -> dict[str, Any]:
     flow = scene.flow
     return {"scene": to_dict(scene.config), "geometry": scene.geometry.name,
             "dx_um": scene.geometry.dx_um, "shape": list(scene.geometry.mask.shape),
+            "width_um": scene.geometry.width_um, "height_um": scene.geometry.height_um,
+            "image_reading": {key: getattr(scene.config, key) for key in IMAGE_READING},
             "sources_um": [list(s) for s in scene.field.sources_um],
             "flow_converged": None if flow is None else bool(flow.converged),
             "flow_steps": None if flow is None else int(flow.steps),

@@ -46,7 +46,7 @@ from taichi_capillary.envs.factory import make_engine
 from taichi_capillary.geometry import mask_digest
 from taichi_capillary.io import atomic_path, code_version
 from taichi_capillary.runs import RunFolder
-from taichi_capillary.scene import Scene, SceneConfig, describe
+from taichi_capillary.scene import IMAGE_READING, Scene, SceneConfig, describe
 
 METRIC_FIELDS = (
     "episode", "member", "radius_um", "speed_bl_per_s", "reward", "reward_per_robot",
@@ -170,6 +170,16 @@ class TrainConfig:
                                    members=(dataclasses.replace(m, flow_scale=task.flow_scale),))
 
 
+def with_image_reading(config: Any) -> Any:
+    """A saved run configuration with the image settings of its scene filled in: runs written
+    before ``SceneConfig`` had them read every image at the defaults, so they resume."""
+    if not isinstance(config, dict) or not isinstance(config.get("scene"), dict):
+        return config
+    defaults = to_dict(SceneConfig())
+    scene = {**{key: defaults[key] for key in IMAGE_READING}, **config["scene"]}
+    return {**config, "scene": scene}
+
+
 def _versions() -> dict[str, str]:
     import taichi
 
@@ -242,7 +252,8 @@ class Trainer:
         config_path = self.folder.config_path
         saved = self.folder.read_config()
         if saved is not None:
-            if saved.get("config") != json.loads(json.dumps(to_dict(self.config))):
+            if (with_image_reading(saved.get("config"))
+                    != json.loads(json.dumps(to_dict(self.config)))):
                 raise ConfigError(
                     f"{self.out} holds a run with a different configuration; use another --out "
                     f"or the same options as before (see {config_path})")
@@ -340,6 +351,7 @@ class Trainer:
                    "population_config": to_dict(self.config),
                    "geometry": self.scene.geometry.name,
                    "geometry_hash": mask_digest(self.scene.geometry),
+                   "geometry_dx_um": float(self.scene.geometry.dx_um),
                    "code_version": code_version()}
         with atomic_path(path) as tmp:
             torch.save(payload, tmp)

@@ -26,9 +26,12 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     "deploy": ("capillary deploy --run runs/demo/train --duration-s 600 --out runs/deployed",
                "capillary deploy --policy run-and-rotate --radius-um 1.8 --out runs/rr",
                "capillary deploy --checkpoint runs/demo/train/checkpoints/member_000.pt "
-               "--geometry bed.png --source 40,60 --transfer --out runs/elsewhere"),
+               "--geometry bed.png --source 40,60 --transfer --out runs/elsewhere",
+               "capillary deploy --run runs/own --duration-s 1800 --out runs/own-deploy"),
     "field": ("capillary field --source 119,175 --out field.h5 --plot field.png",
-              "capillary field --flow flow.h5 --source 15.5,45 --source 40,20 --out field.h5"),
+              "capillary field --flow flow.h5 --source 15.5,45 --source 40,20 --out field.h5",
+              "capillary field --geometry vessels.png --um-per-px 0.25 --invert "
+              "--source 15.5,45 --out field.h5"),
     "geometry clean": ("capillary geometry clean vessels.png --um-per-px 0.25 --invert "
                        "--out bed.png",),
     "geometry default": ("capillary geometry default --out bed.png",),
@@ -36,6 +39,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
                       "capillary geometry info vessels.png --um-per-px 0.25 --invert --y-um 25"),
     "lbm solve": ("capillary lbm solve --out flow.h5 --plot speed.png",
                   "capillary lbm solve --geometry bed.png --width-um 60 --out flow.h5",
+                  "capillary lbm solve --geometry vessels.png --um-per-px 0.25 --invert "
+                  "--out flow.h5",
                   "capillary lbm solve --tol 0 --max-steps 6960 --out paper-flow.h5"),
     "leak": ("capillary leak --flow flow.h5 --deploy runs/deployed --out leak.json",),
     "movie": ("capillary movie runs/deployed --out movie.gif --fps 10 --seconds 8",),
@@ -49,7 +54,9 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
                  "capillary simulate --geometry open:200x184.13 --flow none --robots 100 "
                  "--out free.h5"),
     "train": ("capillary train --population 8 --episodes 1500 --out runs/first",
-              "capillary train --radius-um 1.8 --speed-bl 2.5 --config own.toml --out runs/own"),
+              "capillary train --radius-um 1.8 --speed-bl 2.5 --config own.toml --out runs/own",
+              "capillary train --geometry vessels.png --um-per-px 0.25 --invert "
+              "--source 15.5,45 --radius-um 1 --out runs/own"),
     "validate lbm": ("capillary validate lbm --quick",),
 }
 """Example command lines of each command, printed after its options (``capillary X --help``)."""
@@ -108,3 +115,88 @@ def source_position_um(text: str) -> tuple[float, float]:
     if not (math.isfinite(x_um) and math.isfinite(y_um)):
         raise argparse.ArgumentTypeError(f"{text!r}: X,Y must be finite numbers in µm")
     return (x_um, y_um)
+
+
+IMAGE_OPTIONS = ("um_per_px", "width_um", "invert", "threshold")
+"""The ``SceneConfig`` keys that say how an image geometry is read (``--um-per-px``,
+``--width-um``, ``--invert``, ``--threshold``)."""
+
+
+def _positive_um(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of µm") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of µm, got {text}")
+    return value
+
+
+def _grey_fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a fraction of full grey") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(
+            f"must be a fraction of full grey strictly between 0 and 1, got {text}")
+    return value
+
+
+def add_image_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--um-per-px`` or ``--width-um`` (not both), ``--invert`` and ``--threshold``: how an
+    image geometry is read, spelled the same by every command and sweep script. Each defaults to
+    None ("not given"), so a config file or a checkpoint can supply it; ``image_options`` gives
+    the values that were given."""
+    size = parser.add_mutually_exclusive_group()
+    size.add_argument("--um-per-px", type=_positive_um, default=None, metavar="UM",
+                      help="pixel size of an image geometry in µm, one pixel = one lattice cell "
+                           "(default: 200/504 µm, the built-in bed's)")
+    size.add_argument("--width-um", type=_positive_um, default=None, metavar="UM",
+                      help="domain width of an image geometry in µm (the pixel size becomes "
+                           "width / image width in px); instead of --um-per-px")
+    parser.add_argument("--invert", action="store_true", default=None,
+                        help="an image with dark vessels on a light background: dark pixels "
+                             "are fluid")
+    parser.add_argument("--threshold", type=_grey_fraction, default=None, metavar="FRACTION",
+                        help="grey level between wall and fluid as a fraction of full scale, "
+                             "in (0, 1): lighter pixels are fluid, or darker ones with "
+                             "--invert (default: 0.5)")
+
+
+def add_geometry_arguments(parser: argparse.ArgumentParser, default: str | None = "default",
+                           help_text: str | None = None, into: object = None) -> None:
+    """``--geometry`` (into ``into``, e.g. a mutually exclusive group, if given) and the image
+    options of ``add_image_arguments``."""
+    target = parser if into is None else into
+    target.add_argument(  # type: ignore[attr-defined]
+        "--geometry", default=default, metavar="IMAGE",
+        help=help_text or ("'default' (the built-in bed) or a binarised image file, one pixel "
+                           "per lattice cell, image row 0 at the top (light = fluid unless "
+                           "--invert)"))
+    add_image_arguments(parser)
+
+
+def image_options(args: argparse.Namespace) -> dict[str, object]:
+    """The image options given on the command line, as ``SceneConfig`` keys (absent: not
+    given). A pixel size given either way replaces the other one (flags win over a config
+    file)."""
+    given = {key: getattr(args, key, None) for key in IMAGE_OPTIONS}
+    options = {key: value for key, value in given.items() if value is not None}
+    if "um_per_px" in options:
+        options["width_um"] = None
+    elif "width_um" in options:
+        options["um_per_px"] = None
+    return options
+
+
+def image_record(options: dict[str, object]) -> dict[str, object]:
+    """How a geometry was read, for an output's recorded configuration: every key of
+    ``IMAGE_OPTIONS``, the defaults where ``options`` (from ``image_options``) lacks one."""
+    from taichi_capillary.config import to_dict
+    from taichi_capillary.geometry import LoaderConfig
+
+    defaults = to_dict(LoaderConfig())
+    return {key: options.get(key, defaults[key]) for key in IMAGE_OPTIONS}

@@ -6,7 +6,13 @@ import argparse
 import json
 from pathlib import Path
 
-from taichi_capillary.commands._common import add_arch_argument, formatter, source_position_um
+from taichi_capillary.commands._common import (
+    add_arch_argument,
+    add_geometry_arguments,
+    formatter,
+    image_options,
+    source_position_um,
+)
 
 
 def register(subparsers) -> None:
@@ -23,7 +29,8 @@ def register(subparsers) -> None:
             "sources the field is computed for: the checkpoint's training sources, or those "
             "given with --source (needed on another bed, e.g. '--geometry bed.png --source "
             "40,60'). Robot size and speed default to the checkpoint's; a checkpoint trained "
-            "for other robots, another geometry or other sources is refused unless --transfer "
+            "for other robots, another geometry (another mask, or the same image at another "
+            "pixel size, invert or threshold) or other sources is refused unless --transfer "
             "is given. A flow that did not converge is refused unless "
             "--allow-unconverged-flow is given."
         ),
@@ -53,8 +60,11 @@ def register(subparsers) -> None:
     parser.add_argument("--transfer", action="store_true",
                         help="allow checkpoints trained for other robots, another geometry or "
                              "other sources (model transfer)")
-    parser.add_argument("--geometry", default=None, help="'default' or an image (default: the "
-                        "checkpoint's training geometry, else default)")
+    add_geometry_arguments(
+        parser, default=None,
+        help_text="'default' or a binarised image file, read with --um-per-px/--width-um, "
+                  "--invert and --threshold as given here (default: the checkpoint's training "
+                  "geometry with its flow and image settings, else default)")
     parser.add_argument("--flow", default=None, help="flow.h5 (default: solved, cached)")
     parser.add_argument("--source", type=source_position_um, action="append", metavar="X,Y",
                         help="a chemical source (x, y) in µm, origin at the bottom-left, y up; "
@@ -79,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         radius_um=args.radius_um, speed_bl_per_s=args.speed_bl, n_robots=args.robots,
         duration_s=args.duration_s, repeats=args.repeats, record_every_s=args.record_every_s,
         record_particles_every_s=args.record_particles_every_s, seed=args.seed,
-        transfer=args.transfer, geometry=args.geometry, flow=args.flow,
+        transfer=args.transfer, geometry=args.geometry, flow=args.flow, **image_options(args),
         sources_um=tuple(args.source or ()), allow_unconverged_flow=args.allow_unconverged_flow,
         arch=args.arch, threads=args.threads, progress=not args.no_progress))
     print(format_table(summary))

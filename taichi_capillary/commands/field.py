@@ -6,7 +6,14 @@ import argparse
 import time
 from pathlib import Path
 
-from taichi_capillary.commands._common import formatter, source_position_um
+from taichi_capillary.commands._common import (
+    IMAGE_OPTIONS,
+    add_geometry_arguments,
+    formatter,
+    image_options,
+    image_record,
+    source_position_um,
+)
 
 
 def register(subparsers) -> None:
@@ -25,12 +32,9 @@ def register(subparsers) -> None:
         formatter_class=formatter(),
     )
     source = parser.add_mutually_exclusive_group()
-    source.add_argument("--geometry", default="default",
-                        help="'default' (built-in bed) or a binarised image (light = fluid)")
+    add_geometry_arguments(parser, into=source)
     source.add_argument("--flow", type=Path, default=None,
                         help="take the mask and dx_um from this flow.h5 instead of --geometry")
-    parser.add_argument("--width-um", type=float, default=None,
-                        help="domain width in µm for an image geometry (default bed: 200)")
     parser.add_argument("--source", type=source_position_um, action="append", default=None,
                         metavar="X_UM,Y_UM",
                         help="source position in µm (origin bottom-left, y up); repeat for "
@@ -53,35 +57,22 @@ def register(subparsers) -> None:
 def _geometry(args: argparse.Namespace):
     import numpy as np
 
-    from taichi_capillary.geometry import Geometry
+    from taichi_capillary.geometry import Geometry, resolve_geometry
 
     if args.flow is not None:
-        try:
-            from taichi_capillary.flow import load_flow
-        except ImportError:  # pragma: no cover - flow module missing in a partial checkout
-            load_flow = None
-        if load_flow is not None:
-            flow = load_flow(args.flow)
-            return Geometry(np.asarray(flow.mask, dtype=np.uint8), float(flow.dx_um),
-                            str(args.flow))
-        import h5py
+        given = [f"--{key.replace('_', '-')}" for key in IMAGE_OPTIONS
+                 if getattr(args, key, None) is not None]
+        if given:
+            raise ValueError(f"{', '.join(given)} say how an image is read and apply to "
+                             "--geometry IMAGE; the flow file carries its own mask and pixel "
+                             "size: drop them or give --geometry instead of --flow")
+        from taichi_capillary.flow import load_flow
 
-        with h5py.File(args.flow, "r") as handle:
-            return Geometry(handle["mask"][()].astype(np.uint8), float(handle.attrs["dx_um"]),
-                            str(args.flow))
+        flow = load_flow(args.flow)
+        return Geometry(np.asarray(flow.mask, dtype=np.uint8), float(flow.dx_um),
+                        str(args.flow))
     spec = None if args.geometry == "default" else args.geometry
-    try:
-        from taichi_capillary.geometry import resolve_geometry
-    except ImportError:
-        resolve_geometry = None
-    if resolve_geometry is not None:
-        return resolve_geometry(spec, width_um=args.width_um)
-    if spec is None:  # checkout without the loader yet: build the default bed directly
-        from taichi_capillary.bedgen import generate_default_bed
-
-        return Geometry(generate_default_bed(), 200.0 / 504.0, "default (bedgen)")
-    raise ValueError("this checkout has no image loader (geometry.resolve_geometry) yet; pass "
-                     "--flow flow.h5 to take the mask from a flow file")
+    return resolve_geometry(spec, **image_options(args))
 
 
 def run_field(args: argparse.Namespace) -> int:
@@ -109,8 +100,8 @@ def run_field(args: argparse.Namespace) -> int:
           f"{field.concentration[reached].max():.4g}] 1/µm")
     extra = {"geometry": args.geometry if args.flow is None else None,
              "flow": None if args.flow is None else str(args.flow),
-             "width_um": args.width_um, "geometry_name": geometry.name,
-             "coarse_dx_um": geometry.dx_um}
+             **(image_record(image_options(args)) if args.flow is None else {}),
+             "geometry_name": geometry.name, "coarse_dx_um": geometry.dx_um}
     save_field(args.out, field, config, extra_config=extra)
     print(f"wrote {args.out}")
     if args.plot is not None:

@@ -5,22 +5,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from taichi_capillary.commands._common import add_group, formatter
+from taichi_capillary.commands._common import (
+    add_group,
+    add_image_arguments,
+    formatter,
+    image_options,
+    image_record,
+)
 
 _INFO_Y_UM = 90.0
 
 
 def _add_loader_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("image", help="'default' (the built-in bed) or a binarised image file; "
-                                      "light pixels are fluid, image row 0 is the top")
-    size = parser.add_mutually_exclusive_group()
-    size.add_argument("--width-um", type=float, default=None,
-                      help="domain width in µm (sets the pixel size; default: 200/504 µm per px)")
-    size.add_argument("--um-per-px", type=float, default=None, help="pixel size in µm")
-    parser.add_argument("--threshold", type=float, default=0.5,
-                        help="pixels lighter than this fraction of full grey are fluid")
-    parser.add_argument("--invert", action="store_true",
-                        help="swap fluid and wall (dark vessels on a light background)")
+                                      "light pixels are fluid (dark ones with --invert), image "
+                                      "row 0 is the top")
+    add_image_arguments(parser)
     parser.add_argument("--mirror", action="store_true",
                         help="stack the image on its mirror image so the y-seam matches exactly")
     parser.add_argument("--seam-tolerance", type=float, default=0.05,
@@ -77,8 +77,7 @@ def _loader_config(args: argparse.Namespace):
     from taichi_capillary.config import from_mapping
     from taichi_capillary.geometry import LoaderConfig
 
-    return from_mapping(LoaderConfig, threshold=args.threshold, invert=args.invert,
-                        width_um=args.width_um, um_per_px=args.um_per_px, mirror=args.mirror,
+    return from_mapping(LoaderConfig, image_options(args), mirror=args.mirror,
                         seam_tolerance=args.seam_tolerance, speck_max_px=args.speck_max_px)
 
 
@@ -87,9 +86,9 @@ def _load(args: argparse.Namespace):
     from taichi_capillary.geometry import default_geometry, load_image_mask, resolve_geometry
 
     if args.image == "default":
-        if args.invert or args.mirror:
-            raise ValueError("--invert and --mirror apply to image files, not to 'default'")
-        resolve_geometry(None, width_um=args.width_um, um_per_px=args.um_per_px)  # size check
+        if args.mirror:
+            raise ValueError("--mirror applies to image files, not to 'default'")
+        resolve_geometry(None, **image_options(args))  # the size, invert and threshold checks
         return default_geometry(), None
     return load_image_mask(args.image, _loader_config(args))
 
@@ -117,6 +116,18 @@ def _hint(geometry, report) -> str | None:
         return ("note: more than half of the x-edge pixels were fluid and were walled; if the "
                 "vessels are dark in this image, pass --invert")
     return None
+
+
+def _reading(record: dict) -> str:
+    """How an image was read, in words: pixel size, fluid colour, threshold."""
+    if record["um_per_px"] is not None:
+        size = f"{record['um_per_px']:g} µm per px (--um-per-px)"
+    elif record["width_um"] is not None:
+        size = f"{record['width_um']:g} µm wide (--width-um)"
+    else:
+        size = "200/504 µm per px (the default; give --um-per-px or --width-um)"
+    colour = "dark" if record["invert"] else "light"
+    return f"{size}; {colour} pixels are fluid, threshold {record['threshold']:g} of full grey"
 
 
 def _table(rows: list[tuple[str, str]]) -> str:
@@ -157,6 +168,8 @@ def run_info(args: argparse.Namespace) -> int:
     seam = int((geometry.mask[0] != geometry.mask[-1]).sum())
     rows = [
         ("geometry", geometry.name),
+        *([("read as", _reading(image_record(image_options(args))))]
+          if report is not None else []),
         ("size", f"{geometry.nx} x {geometry.ny} px = {geometry.width_um:.2f} x "
                  f"{geometry.height_um:.2f} µm (dx {geometry.dx_um:.6f} µm)"),
         ("fluid fraction", f"{fluid_fraction(geometry):.4f} "

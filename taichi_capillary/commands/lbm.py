@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from taichi_capillary.commands._common import add_arch_argument, add_group, formatter
+from taichi_capillary.commands._common import (
+    add_arch_argument,
+    add_geometry_arguments,
+    add_group,
+    formatter,
+    image_options,
+    image_record,
+)
 from taichi_capillary.constants import DEFAULT_DEPTH_UM
 
 
@@ -37,10 +44,7 @@ def register(subparsers) -> None:
         ),
         formatter_class=formatter(),
     )
-    parser.add_argument("--geometry", default="default",
-                        help="'default' (built-in bed) or a binarised image (light = fluid)")
-    parser.add_argument("--width-um", type=float, default=None,
-                        help="domain width in µm for an image geometry (default bed: 200)")
+    add_geometry_arguments(parser)
     parser.add_argument("--depth-um", type=_depth, default=DEFAULT_DEPTH_UM,
                         help="slab depth for the depth friction -(8 rho nu/h^2) u, or 'none' "
                              "for pure 2-D flow")
@@ -73,16 +77,17 @@ def run_solve(args: argparse.Namespace) -> int:
     config = FlowConfig(depth_um=args.depth_um, precision=args.precision, arch=args.arch,
                         max_steps=args.max_steps, tolerance=args.tol,
                         viscosity_lu=args.viscosity_lu, force_lu=args.force_lu)
+    reading = image_options(args)
     geometry = resolve_geometry(None if args.geometry == "default" else args.geometry,
-                                width_um=args.width_um)
+                                **reading)
     arch = ensure_taichi(args.arch, threads=args.threads)
     print(f"geometry {geometry.name}: {geometry.nx}x{geometry.ny} px, dx {geometry.dx_um:.4f} µm, "
           f"fluid fraction {geometry.fluid_fraction:.3f}; taichi {arch}, {args.precision}")
     started = time.perf_counter()
     flow = solve_flow(geometry, config, progress=not args.no_progress)
     elapsed = time.perf_counter() - started
-    resolved = {**flow.config, "geometry_spec": args.geometry, "width_um": args.width_um,
-                "arch": arch}
+    resolved = {**flow.config, "geometry_spec": args.geometry, **image_record(reading),
+                "dx_um": geometry.dx_um, "arch": arch}
     save_flow(args.out, flow, resolved)
     state = "converged" if flow.converged else "NOT converged (step cap reached)"
     spread = (flow.flux_per_row.max() - flow.flux_per_row.min()) / abs(flow.flux_per_row.mean())
@@ -95,3 +100,4 @@ def run_solve(args: argparse.Namespace) -> int:
 
         print(f"wrote {plot_flow_speed(flow, args.plot, title=geometry.name)}")
     return 0
+

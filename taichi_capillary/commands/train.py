@@ -6,7 +6,13 @@ import argparse
 import tomllib
 from pathlib import Path
 
-from taichi_capillary.commands._common import add_arch_argument, formatter
+from taichi_capillary.commands._common import (
+    add_arch_argument,
+    add_geometry_arguments,
+    formatter,
+    image_options,
+    source_position_um,
+)
 
 
 def register(subparsers) -> None:
@@ -35,9 +41,17 @@ def register(subparsers) -> None:
     parser.add_argument("--initialisation", choices=["orthogonal", "lecun_normal"],
                         help="network weight initialisation (default: orthogonal; lecun_normal "
                              "is the flax default of the paper's SwarmRL code)")
-    parser.add_argument("--geometry", help="'default' or a binarised image (default: default)")
+    add_geometry_arguments(
+        parser, default=None,
+        help_text="'default' (the built-in bed) or a binarised image file, one pixel per "
+                  "lattice cell, image row 0 at the top, light = fluid unless --invert "
+                  "(default: the config file's, else default)")
     parser.add_argument("--flow",
                         help="flow.h5 from 'capillary lbm solve' (default: solved, cached)")
+    parser.add_argument("--source", type=source_position_um, action="append", metavar="X,Y",
+                        help="a chemical source (x, y) in µm, origin at the bottom-left, y up; "
+                             "repeat for several (the field adds 1/d_k). Default: the config "
+                             "file's sources_um, else (119, 175) in the built-in bed")
     add_arch_argument(parser)
     parser.add_argument("--threads", type=int, help="CPU threads for Taichi and torch")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -66,6 +80,9 @@ def resolve_config(args: argparse.Namespace):
         scene["geometry"] = args.geometry
     if args.flow is not None:
         scene["flow"] = args.flow
+    scene.update(image_options(args))
+    if args.source:
+        scene["sources_um"] = [list(source) for source in args.source]
     return from_mapping(TrainConfig, {**values, "task": task, "scene": scene},
                         population=args.population, episodes=args.episodes, seed=args.seed,
                         observation_normalisation=args.normalise_observations,
@@ -76,17 +93,40 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from taichi_capillary.runtime import init_taichi, torch_device
-    from taichi_capillary.scene import build_scene
     from taichi_capillary.training import Trainer
 
     config = resolve_config(args)
     init_taichi(args.arch, threads=args.threads)
     if args.threads:
         torch.set_num_threads(args.threads)
-    scene = build_scene(config.scene, arch=args.arch, progress=not args.no_progress)
+    scene = _build_scene(config, args)
+    geometry = scene.geometry
+    sources = ", ".join(f"({x:g}, {y:g})" for x, y in scene.field.sources_um)
+    print(f"scene {geometry.name}: {geometry.nx} x {geometry.ny} px, dx {geometry.dx_um:.6g} µm "
+          f"({geometry.width_um:.2f} x {geometry.height_um:.2f} µm); source(s) {sources} µm")
     trainer = Trainer(config, args.out, scene, device=torch_device())
     trainer.train(progress=not args.no_progress)
     best = trainer.best
     print(f"trained {config.population} members for {trainer.episode} episodes -> {args.out}")
     print(f"best episode reward: mean {float(best.mean()):.4g}, max {float(best.max()):.4g}")
     return 0
+
+
+def _build_scene(config, args: argparse.Namespace):
+    """The training scene; a misplaced source is one error that says where it came from."""
+    from taichi_capillary.config import ConfigError
+    from taichi_capillary.field import SourcePlacementError
+    from taichi_capillary.geometry import DEFAULT_SOURCE_UM
+    from taichi_capillary.scene import build_scene
+
+    try:
+        return build_scene(config.scene, arch=args.arch, progress=not args.no_progress)
+    except SourcePlacementError as error:
+        origin = ("--source" if args.source else
+                  f"sources_um in the [scene] table of {args.config}"
+                  if tuple(config.scene.sources_um) != (DEFAULT_SOURCE_UM,) else
+                  "the default (119, 175) µm, a vessel of the built-in bed")
+        raise ConfigError(f"{error}. The source(s) came from {origin}; give the sources of "
+                          "this bed with --source X,Y (µm, origin at the bottom-left, y up), "
+                          "once per source") from None
+

@@ -74,9 +74,14 @@ class DeployConfig:
 
 
 def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geometry: Any,
-                   transfer: bool, sources_um: Any = None) -> None:
+                   transfer: bool, sources_um: Any = None, scene: Any = None) -> None:
     """Refuse checkpoints trained for other robots, another geometry or (when ``sources_um``
-    is given) other chemical sources, unless ``transfer``."""
+    is given) other chemical sources, unless ``transfer``.
+
+    The geometry is the mask (its hash) and the pixel size: the same image read at another
+    pixel size is another bed. Where the mask differs and ``scene`` (the deployment's
+    ``SceneConfig``) is given, the message also names how the image was read differently
+    (``invert``, ``threshold``)."""
     if transfer:
         return
     geometry_hash = mask_digest(geometry)
@@ -86,11 +91,23 @@ def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geome
         for key in ("radius_um", "speed_bl_per_s", "n_robots", "flow_scale"):
             if not np.isclose(float(trained[key]), float(getattr(task, key))):
                 problems.append(f"{key}: trained {trained[key]}, deploying {getattr(task, key)}")
-        if payload.get("geometry_hash") not in (None, geometry_hash):
+        other_mask = payload.get("geometry_hash") not in (None, geometry_hash)
+        if other_mask:
             problems.append(f"geometry: trained on {payload.get('geometry')!r} "
                             f"(hash {payload.get('geometry_hash')}), deploying on "
                             f"{geometry.name!r} (hash {geometry_hash})")
-        trained_sources = payload["config"].get("scene", {}).get("sources_um")
+        trained_dx = _trained_dx_um(payload)
+        if trained_dx is not None and not np.isclose(trained_dx, geometry.dx_um, rtol=1e-9,
+                                                     atol=0.0):
+            problems.append(f"pixel size: trained at {trained_dx:.6g} µm per px, deploying at "
+                            f"{float(geometry.dx_um):.6g} µm per px")
+        trained_scene = payload["config"].get("scene", {})
+        if other_mask and scene is not None:
+            for key, default in (("invert", False), ("threshold", 0.5)):
+                was, now = trained_scene.get(key, default), getattr(scene, key)
+                if was != now:
+                    problems.append(f"{key}: trained {was}, deploying {now}")
+        trained_sources = trained_scene.get("sources_um")
         if sources_um is not None and trained_sources is not None and not _same_sources(
                 trained_sources, sources_um):
             problems.append(f"sources: trained with {_format_sources(trained_sources)}, "
@@ -99,6 +116,24 @@ def check_transfer(payloads: list[dict[str, Any]], task: ChemotaxisConfig, geome
             raise ConfigError(
                 f"checkpoint of member {payload.get('member')} does not match this deployment ("
                 + "; ".join(problems) + "). Pass --transfer to deploy it anyway (model transfer)")
+
+
+def _trained_dx_um(payload: dict[str, Any]) -> float | None:
+    """The pixel size a checkpoint was trained at: recorded (``geometry_dx_um``), else what its
+    scene implies (checkpoints from before the image settings were taken at 200/504 µm per px
+    unless their flow file said otherwise); None where that is unknown."""
+    from taichi_capillary.geometry import DEFAULT_DX_UM
+
+    if payload.get("geometry_dx_um") is not None:
+        return float(payload["geometry_dx_um"])
+    scene = payload["config"].get("scene", {})
+    if scene.get("flow") is not None:
+        return None
+    if scene.get("um_per_px") is not None:
+        return float(scene["um_per_px"])
+    if scene.get("width_um") is not None:
+        return None
+    return DEFAULT_DX_UM
 
 
 def _same_sources(a: Any, b: Any) -> bool:

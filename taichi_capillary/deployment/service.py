@@ -27,7 +27,7 @@ from taichi_capillary.envs.chemotaxis import ChemotaxisConfig
 from taichi_capillary.envs.factory import engine_factory
 from taichi_capillary.geometry import DEFAULT_SOURCE_UM
 from taichi_capillary.runs import RunFolder
-from taichi_capillary.scene import Scene, SceneConfig
+from taichi_capillary.scene import IMAGE_READING, Scene, SceneConfig
 
 
 def run_checkpoints(run: Path) -> list[Path]:
@@ -112,9 +112,21 @@ class DeployRequest:
     transfer: bool = False
     """Allow checkpoints trained for other robots, another geometry or other sources."""
     geometry: str | None = None
-    """"default" or an image; None keeps the checkpoint's training geometry."""
+    """"default" or an image; None keeps the checkpoint's training geometry (with its flow
+    file and image settings). A geometry given here is read with the image settings below and
+    its flow is solved (cached) unless ``flow`` is given."""
     flow: str | None = None
-    """A flow.h5; None solves the flow (cached)."""
+    """A flow.h5; None solves the flow (cached), or keeps the checkpoint's flow file."""
+    um_per_px: float | None = None
+    """Pixel size of an image geometry in µm; None keeps the checkpoint's (unless ``geometry``
+    or ``flow`` is given: then the default, 200/504 µm)."""
+    width_um: float | None = None
+    """Domain width of an image geometry in µm (instead of ``um_per_px``)."""
+    invert: bool | None = None
+    """Dark pixels are fluid in the image geometry; None as for ``um_per_px``."""
+    threshold: float | None = None
+    """Grey level between wall and fluid as a fraction of full scale, in (0, 1); None as for
+    ``um_per_px``."""
     sources_um: tuple[tuple[float, float], ...] = ()
     """Chemical sources (x, y) in µm; empty keeps the checkpoint's (or the default source)."""
     allow_unconverged_flow: bool = False
@@ -161,8 +173,18 @@ def deploy(request: DeployRequest) -> dict[str, Any]:
                                           "n_robots": request.n_robots}.items() if v is not None})
     task = from_mapping(ChemotaxisConfig, task_values)
     scene_values = dict(trained["scene"]) if trained else {}
+    if request.geometry is not None or request.flow is not None:
+        for key in IMAGE_READING:  # another bed: read as the request says, not as trained
+            scene_values.pop(key, None)
+        if request.flow is None:
+            scene_values.pop("flow", None)  # the checkpoint's flow belongs to its own bed
     scene_values.update({k: v for k, v in {"geometry": request.geometry,
                                            "flow": request.flow}.items() if v is not None})
+    reading = {key: getattr(request, key) for key in IMAGE_READING}
+    if reading["um_per_px"] is not None or reading["width_um"] is not None:
+        scene_values.update(um_per_px=reading["um_per_px"], width_um=reading["width_um"])
+    scene_values.update({key: reading[key] for key in ("invert", "threshold")
+                         if reading[key] is not None})
     if request.sources_um:
         scene_values["sources_um"] = request.sources_um
     if request.allow_unconverged_flow:
@@ -175,7 +197,7 @@ def deploy(request: DeployRequest) -> dict[str, Any]:
                           record_particles_every_s=request.record_particles_every_s)
     if payloads:
         check_transfer(payloads, task, scene_geometry(scene_config), request.transfer,
-                       sources_um=scene_config.sources_um)
+                       sources_um=scene_config.sources_um, scene=scene_config)
     init_taichi(request.arch, threads=request.threads)
     try:
         scene = build_scene(scene_config, arch=request.arch, progress=request.progress)

@@ -6,6 +6,7 @@ x edges are walled, wall specks filled, the periodic seam checked, non-percolati
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,16 +17,40 @@ from taichi_capillary.geometry.connectivity import label_with_winding
 from taichi_capillary.geometry.value import Geometry, GeometryError, as_fluid
 
 
+def check_image_reading(threshold: object, invert: object, um_per_px: object,
+                        width_um: object) -> None:
+    """Validate how an image is read (shared by ``LoaderConfig`` and ``SceneConfig``).
+
+    Raises:
+        ConfigError: a threshold outside (0, 1), an invert that is not true/false, a pixel
+            size or width that is not a positive finite number of µm, or both of them.
+    """
+    require(isinstance(threshold, int | float) and not isinstance(threshold, bool)
+            and 0.0 < threshold < 1.0,
+            f"threshold is the grey level between wall and fluid as a fraction of full scale, "
+            f"strictly between 0 and 1 (default 0.5), got {threshold!r}")
+    require(isinstance(invert, bool), f"invert must be true or false, got {invert!r}")
+    require(um_per_px is None or width_um is None,
+            f"give either um_per_px (--um-per-px) or width_um (--width-um), not both (one "
+            f"fixes the other); got um_per_px = {um_per_px} and width_um = {width_um}")
+    for name, value in (("um_per_px", um_per_px), ("width_um", width_um)):
+        require(value is None or (isinstance(value, int | float) and not isinstance(value, bool)
+                                  and math.isfinite(value) and value > 0),
+                f"{name} must be a positive number of µm, got {value!r}")
+
+
 @dataclass(frozen=True)
 class LoaderConfig:
     """How an image becomes a fluid mask and how it is cleaned (docs/model.md#geometry)."""
 
     threshold: float = 0.5
-    """Pixels lighter than this fraction of full grey are fluid (before ``invert``)."""
+    """Grey level between wall and fluid as a fraction of full scale, in (0, 1): pixels lighter
+    than this are fluid (darker ones with ``invert``)."""
     invert: bool = False
     """Swap fluid and wall (for images with dark vessels on a light background)."""
     um_per_px: float | None = None
-    """Pixel size in µm; give this or ``width_um`` (neither: the default 200/504 µm)."""
+    """Pixel size in µm (one pixel = one lattice cell); give this or ``width_um`` (neither: the
+    default 200/504 µm)."""
     width_um: float | None = None
     """Domain width in µm; the pixel size becomes ``width_um / image width``."""
     mirror: bool = False
@@ -40,13 +65,7 @@ class LoaderConfig:
     """Largest accepted image side in pixels."""
 
     def __post_init__(self) -> None:
-        require(0.0 <= self.threshold < 1.0,
-                f"threshold is a fraction of full grey in [0, 1), got {self.threshold}")
-        require(self.um_per_px is None or self.width_um is None,
-                "give either um_per_px or width_um, not both (one fixes the other)")
-        for name in ("um_per_px", "width_um"):
-            value = getattr(self, name)
-            require(value is None or value > 0, f"{name} must be positive, got {value}")
+        check_image_reading(self.threshold, self.invert, self.um_per_px, self.width_um)
         require(self.speck_max_px >= 0, f"speck_max_px must be >= 0, got {self.speck_max_px}")
         require(0.0 <= self.seam_tolerance <= 1.0,
                 f"seam_tolerance is a fraction in [0, 1], got {self.seam_tolerance}")

@@ -112,12 +112,21 @@ def default_geometry() -> Geometry:
 
 
 def resolve_geometry(spec: str | None = None, width_um: float | None = None,
-                     um_per_px: float | None = None) -> Geometry:
+                     um_per_px: float | None = None, invert: bool = False,
+                     threshold: float = 0.5) -> Geometry:
     """The geometry named by ``spec``: None or "default" for the built-in bed, else an image.
 
-    An image is loaded with ``LoaderConfig(width_um=..., um_per_px=...)`` and cleaned. For the
-    default bed a size, if given, must agree with its 200 µm / (200/504) µm per px.
+    An image is loaded with ``LoaderConfig(width_um=..., um_per_px=..., invert=...,
+    threshold=...)`` and cleaned. For the default bed a size, if given, must agree with its
+    200 µm / (200/504) µm per px, and ``invert`` and ``threshold`` must keep their defaults
+    (they say how an image file is read).
+
+    Raises:
+        ConfigError: bad image settings (see ``check_image_reading``).
+        GeometryError: an image the loader rejects, or image settings for the default bed.
     """
+    config = LoaderConfig(width_um=width_um, um_per_px=um_per_px, invert=invert,
+                          threshold=threshold)
     if spec is None or str(spec) == "default":
         for given, expected, name in ((width_um, DEFAULT_WIDTH_UM, "width_um"),
                                       (um_per_px, DEFAULT_DX_UM, "um_per_px")):
@@ -125,6 +134,10 @@ def resolve_geometry(spec: str | None = None, width_um: float | None = None,
                 raise GeometryError(
                     f"the default bed has a fixed size ({name} = {expected:.6g}); {name} = "
                     f"{given} only applies to an image geometry: drop it or give an image")
+        if invert or not np.isclose(threshold, LoaderConfig.threshold, rtol=0.0, atol=1e-12):
+            raise GeometryError(
+                f"invert ({invert}) and threshold ({threshold}) say how an image file is read; "
+                "they do not apply to the built-in bed: drop --invert/--threshold or give an "
+                "image with --geometry")
         return default_geometry()
-    config = LoaderConfig(width_um=width_um, um_per_px=um_per_px)
     return load_image_mask(spec, config)[0]
