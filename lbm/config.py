@@ -9,9 +9,10 @@ from dataclasses import dataclass
 from lbm.lattice import MAGIC_LAMBDA, depth_friction_lu, trt_rates
 
 PRECISIONS = ("f32", "f64")
-STOP_RULES = ("velocity_and_flux", "cut_flux")
+STOP_RULES = ("velocity_and_flux", "cut_flux", "vessel_flux")
 SETTLE_CHECKS = 2
-"""Consecutive checks on which the cut-flux error estimate must be below ``flux_tolerance``."""
+"""Consecutive checks on which the cut-flux error estimate must be below ``flux_tolerance``
+(with "vessel_flux": the estimates of the total and of every vessel)."""
 
 
 @dataclass(frozen=True)
@@ -47,12 +48,17 @@ class SolverConfig:
     ``SETTLE_CHECKS`` = 2 consecutive checks. Meant for re-solves whose output is the flux (leak
     rates): on the default bed with robots its flux error stayed below 2 ``flux_tolerance``,
     where the default rule at ``tolerance`` = t left errors up to 10 t (measured by
-    ``benchmarks/lbm_resolve.py``)."""
+    ``benchmarks/lbm_resolve.py``). "vessel_flux": the "cut_flux" rule, and the same estimate
+    below ``flux_tolerance`` for the flux of every vessel crossing the cut separately
+    (``vessel_columns``, denominators max(|Q_v|, ``reference_vessel_flux``)): flow that moves
+    from one vessel to another keeps the solve going after the total has settled."""
     flux_tolerance: float = 1e-4
-    """Relative error allowed on the cut flux by ``stop_rule = "cut_flux"``; 0 runs max_steps."""
+    """Relative error allowed on the cut flux by ``stop_rule = "cut_flux"`` (and on every
+    vessel's flux by "vessel_flux"); 0 runs max_steps."""
     cut_row: int | None = None
     """Cut between rows ``cut_row`` and ``cut_row + 1`` watched by the "cut_flux" rule; None: the
-    mean flux over all cuts (equal to every cut's flux at steady state)."""
+    mean flux over all cuts (equal to every cut's flux at steady state). "vessel_flux" needs
+    one."""
     reference_flux: float | None = None
     """"cut_flux" rule only: judge the flux change against max(|Q|, reference_flux) instead of
     |Q| (e.g. the free flux of a leak study, so that a cut that closes completely, Q -> 0, is
@@ -61,6 +67,17 @@ class SolverConfig:
     """"cut_flux" rule only: judge ||u(t) - u(t - window)|| against max(||u||, this) (the L2 norm
     over fluid cells, e.g. of the free flow); without it a network that closes completely,
     u -> 0, never meets the relative velocity test. None: against ||u||."""
+    vessel_columns: tuple[tuple[int, int], ...] | None = None
+    """"vessel_flux" rule only: the vessels crossing the cut, as column ranges [i0, i1) of row
+    ``cut_row`` (e.g. the fluid runs of that row in the free mask, so that a disc splitting a
+    vessel at the cut leaves it one vessel); each vessel's flux is the sum of the cut flux over
+    its columns (``SteadyFlow.cut_flux_per_column``). None: the fluid runs of row ``cut_row``
+    where any mask of the batch is fluid."""
+    reference_vessel_flux: tuple[float, ...] | None = None
+    """"vessel_flux" rule only: judge vessel v's flux change against max(|Q_v|,
+    reference_vessel_flux[v]) (e.g. its free flux, so that a vessel that closes, Q_v -> 0,
+    settles with an error relative to its healthy flux; one value per vessel). None: against
+    max(|Q_v|, reference_flux / number of vessels), or |Q_v| without ``reference_flux``."""
     extrapolation_depth: int = 0
     """0: plain time stepping. n >= 2: every n windows, replace the state by the reduced-rank
     extrapolation (RRE) of the last n + 1 window-end states, the combination with weights
@@ -100,6 +117,23 @@ class SolverConfig:
              f"reference_flux must be > 0 or None, got {self.reference_flux!r}"),
             (self.reference_velocity_norm is None or self.reference_velocity_norm > 0,
              f"reference_velocity_norm must be > 0 or None, got {self.reference_velocity_norm!r}"),
+            (self.stop_rule != "vessel_flux" or self.cut_row is not None,
+             "stop_rule 'vessel_flux' watches the vessels crossing one cut: give cut_row"),
+            (self.vessel_columns is None or (len(self.vessel_columns) > 0 and all(
+                len(r) == 2 and all(isinstance(i, int) for i in r) and 0 <= r[0] < r[1]
+                for r in self.vessel_columns)),
+             f"vessel_columns must be None or column ranges (i0, i1) with 0 <= i0 < i1, "
+             f"got {self.vessel_columns!r}"),
+            (self.reference_vessel_flux is None or (
+                len(self.reference_vessel_flux) > 0
+                and all(math.isfinite(v) and v > 0 for v in self.reference_vessel_flux)),
+             f"reference_vessel_flux must be None or positive fluxes, one per vessel, "
+             f"got {self.reference_vessel_flux!r}"),
+            (self.vessel_columns is None or self.reference_vessel_flux is None
+             or len(self.vessel_columns) == len(self.reference_vessel_flux),
+             f"reference_vessel_flux needs one value per vessel of vessel_columns "
+             f"({0 if self.vessel_columns is None else len(self.vessel_columns)}), got "
+             f"{0 if self.reference_vessel_flux is None else len(self.reference_vessel_flux)}"),
             (isinstance(self.extrapolation_depth, int)
              and (self.extrapolation_depth == 0 or 2 <= self.extrapolation_depth <= 64),
              f"extrapolation_depth must be 0 (off) or an integer in 2..64, "

@@ -12,6 +12,13 @@ Stopping rules (per lattice, every ``check_interval_steps``; ``SolverConfig.stop
   after an extrapolation, from stopping the solve). With ``reference_flux`` and
   ``reference_velocity_norm`` the denominators are max(|Q|, reference) and max(||u||,
   reference), so a flow that stops altogether (a network closed by solids) also settles.
+- "vessel_flux": the "cut_flux" rule, and the same estimate below ``flux_tolerance`` for the
+  flux Q_v of every vessel crossing the cut (a run of columns, ``vessel_columns``) at the same
+  two consecutive checks, each judged against max(|Q_v|, ``reference_vessel_flux[v]``) so that
+  a vessel that closes (Q_v -> 0) settles too. The total can settle while flow still moves
+  from one vessel to another; this rule waits for that. A change below 1 % of the tolerance
+  that did not shrink counts as noise here (``VesselSettling``). The vessel fluxes come from
+  the populations at each check (a host copy, as ``lbm.extrapolation`` makes anyway).
 
 The first window is shortened so that the last check always closes on the final step: with a
 zero tolerance a solve runs exactly ``max_steps`` steps and its residual covers the last full
@@ -32,6 +39,8 @@ from lbm.batch import BatchedLattice, Measures
 from lbm.config import SETTLE_CHECKS, SolverConfig
 from lbm.extrapolation import Extrapolator
 
+VESSEL_NOISE_FRACTION = 1e-2
+"""The "vessel_flux" rule's noise floor as a fraction of ``flux_tolerance`` (``VesselSettling``)."""
 ProgressCallback = Callable[[int, int, float], None]
 """Called as ``progress(steps_done, max_steps, worst_residual)`` after each check."""
 
@@ -64,6 +73,9 @@ class SteadyFlow:
     flux_error_estimate: float = float("nan")
     """Last estimated remaining relative error of the watched cut flux (see ``stop_rule``);
     nan before two equal windows."""
+    vessel_flux_error_estimate: np.ndarray | None = None
+    """float64 [n_vessels]: the same estimate for each vessel of the cut ("vessel_flux" rule
+    only, else None)."""
     extrapolations: int = 0
     """How many times the state was replaced by its extrapolation."""
     cut_flux_per_column: np.ndarray | None = None
@@ -110,12 +122,25 @@ class FluxSettling:
     estimate is |dQ_k| / |Q_k| * max(1, r / (1 - r)) (the rest of a geometric tail, or one change
     when the sign alternates), else infinity. ``settled_checks`` counts consecutive checks at
     which the estimate and the velocity change were both below the tolerance.
+
+    ``batch_size`` may be a shape, e.g. (B, n_vessels) for one flux per vessel; then
+    ``reference_flux`` may be an array that broadcasts against it, and the residual [B] and the
+    selection ``which`` [B] of ``restart`` apply to every flux of a lattice. ``noise_floor``
+    (relative, default 0: off): a change that does not shrink (|r| >= 1) but is below it is
+    taken as noise of the solve, its estimate the change itself instead of infinity.
     """
 
-    def __init__(self, batch_size: int, tolerance: float,
-                 reference_flux: float | None = None) -> None:
+    def __init__(self, batch_size: int | tuple[int, ...], tolerance: float,
+                 reference_flux: float | np.ndarray | None = None,
+                 noise_floor: float = 0.0) -> None:
         self.tolerance = tolerance
-        self.reference_flux = 0.0 if reference_flux is None else abs(float(reference_flux))
+        self.noise_floor = noise_floor
+        if reference_flux is None:
+            self.reference_flux = 0.0
+        elif np.ndim(reference_flux) == 0:
+            self.reference_flux = abs(float(reference_flux))
+        else:
+            self.reference_flux = np.abs(np.asarray(reference_flux, dtype=np.float64))
         self.flux = np.full(batch_size, np.nan)
         self.change = np.full(batch_size, np.nan)
         self.estimate = np.full(batch_size, np.nan)
@@ -123,7 +148,7 @@ class FluxSettling:
 
     def restart(self, flux: np.ndarray, which: np.ndarray | None = None) -> None:
         """Start afresh from ``flux`` (for the lattices selected by ``which``, default all)."""
-        which = np.ones(self.flux.shape, dtype=bool) if which is None else which
+        which = np.ones(self.flux.shape, dtype=bool) if which is None else self._per_flux(which)
         self.flux = np.where(which, flux, self.flux)
         self.change = np.where(which, np.nan, self.change)
         self.estimate = np.where(which, np.nan, self.estimate)
@@ -132,23 +157,118 @@ class FluxSettling:
     def update(self, flux: np.ndarray, residual: np.ndarray,
                equal_window: bool = True) -> np.ndarray:
         """Take the flux and velocity change at the end of the next window; returns the
-        estimates [B]."""
+        estimates [B] (or the shape given)."""
+        residual = self._per_flux(residual)
         change = flux - self.flux
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = change / self.change if equal_window else np.full(change.shape, np.nan)
             relative = np.abs(change) / np.maximum(np.abs(flux), self.reference_flux)
             tail = np.where(np.abs(ratio) < 1, np.maximum(1.0, ratio / (1.0 - ratio)), np.inf)
             estimate = np.where(np.isfinite(ratio), relative * tail, np.inf)
+            if self.noise_floor > 0:
+                noise = np.isfinite(ratio) & (np.abs(ratio) >= 1) & (relative < self.noise_floor)
+                estimate = np.where(noise, relative, estimate)
             estimate = np.where(change == 0, 0.0, estimate)
         self.flux, self.change, self.estimate = flux, change, estimate
         below = (estimate < self.tolerance) & (residual < self.tolerance)
         self.settled_checks = np.where(below, self.settled_checks + 1, 0)
         return estimate
 
+    def _per_flux(self, values: np.ndarray) -> np.ndarray:
+        """Per-lattice values [B] broadcast over the trailing axes of the fluxes."""
+        values = np.asarray(values)
+        return values.reshape(values.shape + (1,) * (self.flux.ndim - values.ndim))
+
     @property
     def settled(self) -> np.ndarray:
         """[B]: the estimate was below the tolerance at ``SETTLE_CHECKS`` checks in a row."""
         return self.settled_checks >= SETTLE_CHECKS
+
+
+class VesselSettling:
+    """The "vessel_flux" rule: the "cut_flux" estimate for the total cut flux and for every
+    vessel's flux, all below the tolerance at the same ``SETTLE_CHECKS`` consecutive checks.
+
+    Changes below ``VESSEL_NOISE_FRACTION`` x tolerance that do not shrink count as noise (see
+    ``FluxSettling``): with many fluxes watched, one of them nearly always shows a change at
+    the noise level (1e-8 of its flux, sound waves and rounding) that grew since the last
+    window, which the plain estimate calls infinite; on the default bed that doubled the steps
+    of a batch of 4 re-solves without changing a leak by more than 2e-7.
+
+    Args:
+        batch_size: lattices B.
+        tolerance: ``flux_tolerance``.
+        reference_flux: floor of the total's denominator (None: |Q|).
+        reference_vessel_flux: [n_vessels] floors of the vessels' denominators (None: |Q_v|).
+        n_vessels: vessels per lattice (needed when ``reference_vessel_flux`` is None).
+    """
+
+    def __init__(self, batch_size: int, tolerance: float, reference_flux: float | None,
+                 reference_vessel_flux: np.ndarray | None, n_vessels: int | None = None) -> None:
+        if reference_vessel_flux is not None:
+            reference_vessel_flux = np.asarray(reference_vessel_flux, dtype=np.float64)
+            n_vessels = reference_vessel_flux.size
+        if n_vessels is None or n_vessels < 1:
+            raise ValueError("the vessel rule needs at least one vessel")
+        floor = VESSEL_NOISE_FRACTION * tolerance
+        self.total = FluxSettling(batch_size, tolerance, reference_flux, floor)
+        self.vessels = FluxSettling((batch_size, n_vessels), tolerance, reference_vessel_flux,
+                                    floor)
+
+    def restart(self, total: np.ndarray, vessels: np.ndarray,
+                which: np.ndarray | None = None) -> None:
+        """Start afresh from the fluxes total [B] and vessels [B, n_vessels]."""
+        self.total.restart(total, which)
+        self.vessels.restart(vessels, which)
+
+    def update(self, total: np.ndarray, vessels: np.ndarray, residual: np.ndarray,
+               equal_window: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """Take the fluxes and velocity change at the end of the next window; returns the
+        estimates (total [B], vessels [B, n_vessels])."""
+        return (self.total.update(total, residual, equal_window),
+                self.vessels.update(vessels, residual, equal_window))
+
+    @property
+    def settled(self) -> np.ndarray:
+        """[B]: the total and every vessel settled at the same consecutive checks."""
+        return self.total.settled & self.vessels.settled.all(axis=1)
+
+
+def fluid_runs(row: np.ndarray) -> list[tuple[int, int]]:
+    """Column ranges [i0, i1) of the runs of nonzero entries of ``row``, left to right."""
+    fluid = np.concatenate([[0], (np.asarray(row) != 0).astype(np.int8), [0]])
+    edges = np.flatnonzero(np.diff(fluid))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _vessels(topology, config: SolverConfig) -> tuple[list[tuple[int, int]], np.ndarray | None]:
+    """The vessel columns and the floors of their denominators for the "vessel_flux" rule."""
+    nx = topology.shape[1]
+    if config.vessel_columns is not None:
+        columns = [tuple(r) for r in config.vessel_columns]
+        if max(i1 for _, i1 in columns) > nx:
+            raise ValueError(f"vessel_columns {config.vessel_columns} reach beyond the {nx} "
+                             "columns of the mask")
+    else:
+        any_fluid = (np.asarray(topology.masks)[:, config.cut_row] != 0).any(axis=0)
+        columns = fluid_runs(any_fluid)
+        if not columns:
+            raise ValueError(f"no vessel crosses the watched cut (row {config.cut_row})")
+    if config.reference_vessel_flux is not None:
+        if len(config.reference_vessel_flux) != len(columns):
+            raise ValueError(f"reference_vessel_flux has {len(config.reference_vessel_flux)} "
+                             f"values for the {len(columns)} vessels of the cut")
+        return columns, np.asarray(config.reference_vessel_flux, dtype=np.float64)
+    if config.reference_flux is not None:
+        return columns, np.full(len(columns), abs(config.reference_flux) / len(columns))
+    return columns, None
+
+
+def _vessel_flux(lattice: BatchedLattice, cut_row: int,
+                 columns: list[tuple[int, int]]) -> np.ndarray:
+    """[B, n_vessels]: the cut flux summed over each vessel's columns."""
+    per_column = lattice.cut_flux_by_column(cut_row)
+    return np.stack([per_column[:, i0:i1].sum(axis=1) for i0, i1 in columns], axis=1)
 
 
 def _watched_flux(measures: Measures, cut_row: int | None) -> np.ndarray:
@@ -184,11 +304,26 @@ def run_to_steady(
     ny = topo.shape[0]
     if config.cut_row is not None and config.cut_row >= ny:
         raise ValueError(f"cut_row {config.cut_row} is outside the {ny} rows of the mask")
-    flux_rule = config.stop_rule == "cut_flux"
+    flux_rule = config.stop_rule in ("cut_flux", "vessel_flux")
     measures = lattice.measure()  # the reference velocity for the first window
     flux_old = measures.flux_per_row.mean(axis=1)
-    settling = FluxSettling(batch_size, config.flux_tolerance, config.reference_flux)
-    settling.restart(_watched_flux(measures, config.cut_row))
+    vessels = None
+    if config.stop_rule == "vessel_flux":
+        columns, references = _vessels(topo, config)
+        vessels = VesselSettling(batch_size, config.flux_tolerance, config.reference_flux,
+                                 references, len(columns))
+        settling = vessels.total  # its estimate is the reported flux_error_estimate
+    else:
+        settling = FluxSettling(batch_size, config.flux_tolerance, config.reference_flux)
+
+    def restart_settling(now: Measures, which: np.ndarray | None = None) -> None:
+        watched = _watched_flux(now, config.cut_row)
+        if vessels is None:
+            settling.restart(watched, which)
+        else:
+            vessels.restart(watched, _vessel_flux(lattice, config.cut_row, columns), which)
+
+    restart_settling(measures)
     residual = np.full(batch_size, np.inf)
     flux_change = np.full(batch_size, np.inf)
     history: list[list[tuple[float, float, float, float]]] = [[] for _ in range(batch_size)]
@@ -210,13 +345,19 @@ def run_to_steady(
         flux = measures.flux_per_row.mean(axis=1)
         flux_change = _relative_change(flux, flux_old)
         flux_old = flux
-        settling.update(_watched_flux(measures, config.cut_row),
-                        _rule_residual(measures, config), this_window == last_window)
+        watched, equal = _watched_flux(measures, config.cut_row), this_window == last_window
+        if vessels is None:
+            settling.update(watched, _rule_residual(measures, config), equal)
+        else:
+            vessels.update(watched, _vessel_flux(lattice, config.cut_row, columns),
+                           _rule_residual(measures, config), equal)
         last_window = this_window
         for b in range(batch_size):
             history[b].append((steps, residual[b], flux_change[b], flux[b]))
         # A lattice that met the rule stays converged while the rest of the batch finishes.
-        if flux_rule:
+        if vessels is not None:
+            converged |= vessels.settled
+        elif flux_rule:
             converged |= settling.settled
         else:
             converged |= (residual < config.tolerance) & (flux_change < config.tolerance)
@@ -238,7 +379,7 @@ def run_to_steady(
                     extrapolations += done
                     measures = lattice.measure()  # windows restart from the extrapolated state
                     flux_old = np.where(done, measures.flux_per_row.mean(axis=1), flux_old)
-                    settling.restart(_watched_flux(measures, config.cut_row), done)
+                    restart_settling(measures, done)
                 extrapolator.restart(state)
     dense_populations = lattice.populations_dense() if keep_populations else None
     # Report the mean of the states after steps t and t + 1: a pure 2-D flow can carry an
@@ -262,6 +403,8 @@ def run_to_steady(
             residual=float(residual[b]), flux_change=float(flux_change[b]),
             history=np.array(history[b], dtype=np.float64).reshape(-1, 4),
             flux_error_estimate=float(settling.estimate[b]),
+            vessel_flux_error_estimate=(None if vessels is None
+                                        else vessels.vessels.estimate[b].copy()),
             extrapolations=int(extrapolations[b]),
             cut_flux_per_column=None if columns is None else columns[b],
             populations=None if dense_populations is None else dense_populations[b],

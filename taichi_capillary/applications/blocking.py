@@ -8,7 +8,10 @@ For each N, one deployment holds every radius as a member and ``repeats`` system
 
 Leak: in each stored system the robots of a few recorded frames of the settled part are
 rasterised as solid discs and the flow re-solved (``applications.leak``); the flux through the
-cut at ``leak.cut_y_um`` per vessel and in total over the free flux. Settled part: the recorded
+cut at ``leak.cut_y_um`` per vessel and in total over the free flux. Robots are hard discs by
+default (``robot_discs``): one pressed on a wall by the soft WCA contact (a = 2.6 µm at
+2.5 bl/s sits 0.63 µm into it) is moved out along the wall normal until it touches the wall,
+keeping its radius, before it is rasterised. Settled part: the recorded
 frames at t >= ``settle_fraction`` x ``duration_s``; ``leak_frames`` of them, evenly spaced and
 ending with the last, are averaged per system; the spread is over the repeats. N = 0 is the
 free flow (leak 1 exactly, nothing is deployed).
@@ -27,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from taichi_capillary.applications.leak import LeakConfig, LeakSolver
+from taichi_capillary.applications.leak import DISC_MODES, LeakConfig, LeakSolver
 from taichi_capillary.config import ConfigError, from_mapping, merge_nested, require, to_dict
 
 POLICIES = ("run-and-rotate", "learned")
@@ -63,6 +66,17 @@ class BlockingConfig:
     included)."""
     leak: LeakConfig = field(default_factory=LeakConfig)
     """The cut and the re-solves (``cut_y_um`` defaults to the sources' height, 90 µm)."""
+    robot_discs: str = "hard"
+    """How robots are rasterised for the leak (``applications.leak``): "hard" (a robot closer
+    to the wall than its radius is moved out along the wall normal until it touches it, radius
+    kept: the robot is a hard body whose soft wall contact let it overlap the wall) or "soft"
+    (where the deployment left it, overlapping the wall; the rule before issue 25). Hard discs
+    keep their full size off the wall, so they close more of the vessel on their far side and
+    the leak comes out lower, not higher: on the default bed (deployments of this module, quick
+    preset, 2 repeats x 2 settled frames) the mean total leak fell from 0.389 to 0.261 (N = 8)
+    and from 0.154 to 0.077 (N = 16) at a = 2.6 µm, where 23/32 and 62/64 of the robots were
+    pressed on a wall (median wall distance 0.83 a and 0.81 a, moved out by 0.44-0.47 µm on
+    average), and by 0.005-0.009 at a = 1.8 µm."""
     geometry: str = "default"
     """"default" or a binarised image (as ``SceneConfig.geometry``)."""
     flow: str | None = None
@@ -82,6 +96,8 @@ class BlockingConfig:
                 f"repeats must be a positive integer, got {self.repeats!r}")
         require(self.speed_bl_per_s > 0, f"speed_bl_per_s must be > 0, got {self.speed_bl_per_s}")
         require(self.policy in POLICIES, f"policy must be one of {POLICIES}, got {self.policy!r}")
+        require(self.robot_discs in DISC_MODES,
+                f"robot_discs must be one of {DISC_MODES}, got {self.robot_discs!r}")
         require(self.policy != "learned" or self.checkpoint is not None,
                 "policy 'learned' needs checkpoint = a member .pt (e.g. "
                 "runs/rr-1p8/checkpoints/member_000.pt)")
@@ -232,7 +248,7 @@ def run_blocking(config: BlockingConfig, out: str | Path, progress: bool = True,
     write_json(marker, {"config": resolved, "code_version": code_version()})
     init_taichi(arch, threads=threads)
     scene = _scene(config, arch)
-    solver = LeakSolver.from_flow(scene.flow, config.leak)
+    solver = LeakSolver.from_flow(scene.flow, config.leak, discs=config.robot_discs)
     parts = []
     for count in tqdm(config.robot_counts, desc="blocking", unit="N", disable=not progress):
         folder = out / "parts" / f"n_{count:04d}"

@@ -5,10 +5,25 @@ solid when its centre lies within the particle's radius of the particle's centre
 in y), and the cell containing the centre is always solid. Solid cells are full walls (half-way
 bounce-back), so a gap narrower than about one cell between two discs is closed.
 
+Discs ``"soft"`` (the default of ``LeakSolver``) are rasterised where the particles are.
+``"hard"``: a particle closer to the wall than its radius (robots pressed on a wall by the soft
+WCA contact sit at ~0.76 radius: a = 2.6 µm at 2.5 bl/s overlaps the wall by 0.63 µm) is first
+moved out along the wall normal until its disc touches the wall
+(``lbm.obstacles.hard_disc_centres``), so that the disc keeps its size and does not fill the
+fluid wedge between itself and the wall; the blocking application uses it for robots. The disc
+then reaches further into the vessel on its far side, so hard discs give lower leaks than soft
+ones (``BlockingConfig.robot_discs`` has the numbers).
+
 The flow with the discs is re-solved at the same body force, warm-started from the free flow
 (``lbm.resolve_steady_batch``: many configurations advanced in one launch, the Darcy-network
-pressure start of ``lbm.pressure_start``, reduced-rank extrapolation, and the "cut_flux"
-stopping rule watching the cut). The leak of a vessel is its
+pressure start of ``lbm.pressure_start``, reduced-rank extrapolation, and the "vessel_flux"
+stopping rule: the flux of every vessel crossing the cut settled to ``flux_tolerance`` of its
+free flux, and the total to that of the free total; "cut_flux", the total alone, is an option).
+On the default bed (four vessels at y = 90 µm: one sealed, one a pocket between two plugs,
+one narrowed, ``tests/test_leak_cold_solve.py``) the per-vessel leaks at ``flux_tolerance``
+1e-4 were within 4.7e-6 of cold solves (1800 steps for four configurations, 2100 with
+"cut_flux"); from the plain population start at 1e-3, within 1.4e-4, where "cut_flux" stopped
+with 4.2e-3 while flow still moved between vessels. The leak of a vessel is its
 flux through the cut between the row of cells containing ``cut_y_um`` and the next row up,
 divided by its flux in the free flow solved here with the same settings; the total leak is the
 same for the whole cut. The vessels are the fluid runs of that row in the free mask. A
@@ -35,6 +50,13 @@ from taichi_capillary.grid import Grid
 RASTER_RULE = ("solid disc per particle: a cell is solid when its centre lies within the "
                "particle radius of the particle centre (minimum image in y), and the cell "
                "containing the centre is always solid; full walls with half-way bounce-back")
+HARD_RULE = ("hard discs: a particle closer to the wall surface (solid-cell faces) than its "
+             "radius is first moved out along the wall normal until its disc touches the wall "
+             "(radius kept), then rasterised by the solid-disc rule")
+DISC_MODES = ("soft", "hard")
+"""How particles are rasterised: "soft" (where they are) or "hard" (moved off the walls)."""
+LEAK_STOP_RULES = ("vessel_flux", "cut_flux")
+"""Stopping rules of the leak's re-solves (``lbm.SolverConfig.stop_rule``)."""
 Configuration = tuple[np.ndarray, np.ndarray]
 """(centres_um [n, 2] as (x, y), radii_um [n]) of the particles of one configuration."""
 
@@ -66,13 +88,23 @@ class LeakSolver:
         depth_lu: slab depth of the depth friction (lattice units), None for pure 2-D flow.
         precision: "f64" or "f32" populations.
         config: cut and solver settings.
+        discs: "soft" (particles rasterised where they are, the default) or "hard" (moved off
+            the walls first; see the module docstring); ``leak`` and ``masked`` may override it.
+        stop_rule: of the leak's re-solves: "vessel_flux" (every vessel's flux and the total
+            settled, the default) or "cut_flux" (the total only; what ``resolve_settings``,
+            which other re-solves of this flow reuse, keeps).
     """
 
     def __init__(self, mask: np.ndarray, dx_um: float, viscosity_lu: float, force_lu: float,
                  depth_lu: float | None, precision: str = "f64",
-                 config: LeakConfig | None = None) -> None:
+                 config: LeakConfig | None = None, discs: str = "soft",
+                 stop_rule: str = "vessel_flux") -> None:
         import lbm
 
+        require(discs in DISC_MODES, f"discs must be one of {DISC_MODES}, got {discs!r}")
+        require(stop_rule in LEAK_STOP_RULES,
+                f"stop_rule must be one of {LEAK_STOP_RULES}, got {stop_rule!r}")
+        self.discs = discs
         self.config = config or LeakConfig()
         self.mask = (np.asarray(mask) != 0).astype(np.uint8)
         require(self.mask.ndim == 2, f"mask must be [ny, nx], got shape {self.mask.shape}")
@@ -104,13 +136,29 @@ class LeakSolver:
             extrapolation_depth=self.config.extrapolation_depth,
             reference_flux=abs(self.free_total_flux),
             reference_velocity_norm=float(np.sqrt((self.free.velocity**2).sum())), **common)
+        """Re-solves watching the total cut flux (reused by other re-solves of this flow,
+        e.g. ``blockages.ObstacleFlow``)."""
+        # Each vessel's error is judged against its own free flux: a sealed vessel (Q_v -> 0)
+        # settles with an error relative to its healthy flux, which is the leak's error (a
+        # vessel with almost no free flux against 1e-3 of the mean vessel's instead).
+        self.leak_settings = self.resolve_settings
+        """The leak's re-solves (``stop_rule``)."""
+        if stop_rule == "vessel_flux":
+            floor = 1e-3 * abs(self.free_total_flux) / len(self.branch_columns)
+            self.leak_settings = self.resolve_settings.replace(
+                stop_rule="vessel_flux",
+                vessel_columns=tuple((int(a), int(b)) for a, b in self.branch_columns),
+                reference_vessel_flux=tuple(max(float(abs(v)), floor)
+                                            for v in self.free_branch_flux))
 
     @classmethod
-    def from_flow(cls, flow: Any, config: LeakConfig | None = None) -> LeakSolver:
-        """A solver for a ``taichi_capillary.flow.FlowField`` (e.g. ``load_flow('flow.h5')``)."""
+    def from_flow(cls, flow: Any, config: LeakConfig | None = None, **options: Any,
+                  ) -> LeakSolver:
+        """A solver for a ``taichi_capillary.flow.FlowField`` (e.g. ``load_flow('flow.h5')``);
+        ``options``: ``discs``, ``stop_rule``."""
         precision = dict(flow.config).get("flow", {}).get("precision", "f64")
         return cls(flow.mask, flow.dx_um, flow.viscosity_lu, flow.force_lu, flow.depth_lu,
-                   precision, config)
+                   precision, config, **options)
 
     # -- geometry ------------------------------------------------------------------------------
 
@@ -119,12 +167,19 @@ class LeakSolver:
         """(x_left, x_right) in µm of each vessel crossing the cut, left to right."""
         return [(i0 * self.dx_um, i1 * self.dx_um) for i0, i1 in self.branch_columns]
 
-    def masked(self, centres_um: np.ndarray, radii_um: np.ndarray | float) -> np.ndarray:
-        """The free mask with the particles rasterised as solid discs (``RASTER_RULE``)."""
+    def masked(self, centres_um: np.ndarray, radii_um: np.ndarray | float,
+               discs: str | None = None) -> np.ndarray:
+        """The free mask with the particles rasterised as solid discs (``RASTER_RULE``; with
+        ``discs`` "hard", default ``self.discs``, moved off the walls first: ``HARD_RULE``)."""
         import lbm
+        from lbm.obstacles import hard_disc_centres
 
+        discs = self.discs if discs is None else discs
+        require(discs in DISC_MODES, f"discs must be one of {DISC_MODES}, got {discs!r}")
         centres = np.asarray(centres_um, dtype=np.float64).reshape(-1, 2) / self.dx_um
         radii = np.asarray(radii_um, dtype=np.float64) / self.dx_um
+        if discs == "hard":
+            centres = hard_disc_centres(self.mask, centres, radii)
         return lbm.add_discs(self.mask, centres, radii)
 
     def _branch_flux(self, columns: np.ndarray) -> np.ndarray:
@@ -133,11 +188,13 @@ class LeakSolver:
     # -- solving -------------------------------------------------------------------------------
 
     def leak(self, configurations: Sequence[Configuration],
-             progress: Callable[[int], None] | None = None) -> list[LeakResult]:
-        """Leak of each configuration; ``progress(n)`` is called after each batch of n."""
+             progress: Callable[[int], None] | None = None,
+             discs: str | None = None) -> list[LeakResult]:
+        """Leak of each configuration; ``progress(n)`` is called after each batch of n;
+        ``discs``: "soft" or "hard" (default ``self.discs``)."""
         import lbm
 
-        masks = [self.masked(centres, radii) for centres, radii in configurations]
+        masks = [self.masked(centres, radii, discs) for centres, radii in configurations]
         results: list[LeakResult | None] = [None] * len(masks)
         changed = []
         for index, mask in enumerate(masks):
@@ -151,7 +208,7 @@ class LeakSolver:
         for start in range(0, len(changed), size):
             chunk = changed[start:start + size]
             solved = lbm.resolve_steady_batch(self.free, np.stack([masks[i] for i in chunk]),
-                                              self.resolve_settings, start=self.config.start)
+                                              self.leak_settings, start=self.config.start)
             for index, flow in zip(chunk, solved, strict=True):
                 columns = flow.cut_flux_per_column
                 results[index] = LeakResult(
@@ -166,12 +223,13 @@ class LeakSolver:
 
     def describe(self) -> dict[str, Any]:
         """The rule and settings, for the outputs."""
-        return {"rule": RASTER_RULE, "cut_y_um": self.config.cut_y_um, "cut_row": self.cut_row,
+        return {"rule": RASTER_RULE if self.discs == "soft" else HARD_RULE,
+                "discs": self.discs, "cut_y_um": self.config.cut_y_um, "cut_row": self.cut_row,
                 "cut": "upper face of the row of cells containing cut_y_um",
                 "dx_um": self.dx_um, "grid": list(self.mask.shape),
                 "leak_config": to_dict(self.config),
                 "free_solver": to_dict(self.free_settings),
-                "resolve_solver": to_dict(self.resolve_settings),
+                "resolve_solver": to_dict(self.leak_settings),
                 "free_flux_lu": self.free_total_flux,
                 "free_branch_flux_lu": self.free_branch_flux.tolist(),
                 "free_steps": int(self.free.steps),
