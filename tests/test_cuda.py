@@ -45,6 +45,7 @@ def test_engine_steps_match_numpy_reference_on_cuda() -> None:
         assert engine.position_um.device.type == "cuda" and engine._block == 32
         assert engine._spread == 1
         engine_tests.check_contacts_walls_flow_and_caps(device="cuda")
+        engine_tests.check_substeps_match_reference(device="cuda")
         for skin in (2.0, 0.3):
             engine_tests.check_steps_across_neighbour_list_rebuilds(skin, device="cuda")
         engine_tests.check_open_box_with_passive_rotation(device="cuda")

@@ -146,10 +146,13 @@ def test_engine_warns_when_swim_force_exceeds_held_force_and_says_what_to_change
                                   speed_bl_per_s=torch.tensor([5.0, 2.5, 5.0]))
     message = str(record[0].message)
     assert record[0].filename == __file__  # points at the caller
-    # the worst env: a = 3 µm at 5 bl/s, 353 kT/µm against 142 (pair), 189 (RBC), 284 (wall)
+    # the worst env: a = 3 µm at 5 bl/s, F = 353 kT/µm; a queue of the 2 robots loads the
+    # robot-robot contact with F against a held 142, the wall and the RBC with 2 F = 705
+    # against 284 and 189
     assert "2 of 3 env(s)" in message and "radius 3 µm at 5 body lengths/s" in message
-    for number in ("353 kT/µm", "142 kT/µm (robot-robot)", "189 kT/µm (robot-RBC)",
-                   "284 kT/µm (robot-wall)"):
+    for number in ("F = 353 kT/µm", "353 kT/µm on a held 142 kT/µm (robot-robot)",
+                   "705 kT/µm on a held 189 kT/µm (robot-RBC)",
+                   "705 kT/µm on a held 284 kT/µm (robot-wall)", "queue of its 2 robots"):
         assert number in message
     suggested = float(message.split("force_extrapolation_fraction to ")[1].split()[0])
     assert 0.7 < suggested < 0.8
@@ -166,3 +169,36 @@ def test_engine_warns_when_swim_force_exceeds_held_force_and_says_what_to_change
                        None, None, None, 1)
     assert record[0].filename == __file__
     assert "robot-wall" not in str(record[0].message)  # the open box has no walls
+
+
+def test_engine_warns_when_a_queue_of_robots_overloads_a_held_contact(taichi_cpu):
+    """The rule (``ParticleEngine.queue_loads``): all n robots of an env pushing in single
+    file load the head's contact (wall, RBC, blockage) with n F and the robot-robot contact
+    behind it with (n - 1) F. At the default hold (0.7 sigma: 872 kT/µm robot-robot, 1163
+    robot-RBC, 1744 robot-wall for a = 3 µm) a queue of 3 robots at 5 bl/s (F = 353 kT/µm)
+    holds, 4 overload the robot-robot contact (1058 kT/µm), 5 also the wall (1763 kT/µm)."""
+    dx = 0.5
+    mask = np.zeros((64, 60), dtype=np.uint8)
+    mask[:, 10:50] = 1
+    robot = ParticleConfig(radius_um=RADIUS_UM, speed_bl_per_s=SPEED_BL_PER_S)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ParticleEngine(SystemConfig(n_robots=3, rbc_count=1, robot=robot),
+                       Geometry(mask, dx), None, None, 1)
+    for n_robots, weak in ((4, ("robot-robot",)), (5, ("robot-robot", "robot-wall"))):
+        with pytest.warns(ContactForceWarning) as record:
+            ParticleEngine(SystemConfig(n_robots=n_robots, rbc_count=0, robot=robot),
+                           Geometry(mask, dx), None, None, 1)
+        message = str(record[0].message)
+        assert f"a queue of its {n_robots} robots in single file" in message
+        load = (n_robots - 1) * _swim_force_kt_per_um(RADIUS_UM, SPEED_BL_PER_S)
+        assert f"{load:.0f} kT/µm on a held 872 kT/µm (robot-robot)" in message
+        assert all(f"({name})" in message for name in weak), message
+        assert ("robot-wall" in message) == ("robot-wall" in weak)
+        suggested = float(message.split("force_extrapolation_fraction to ")[1].split()[0])
+        assert 0.6 < suggested < 0.7
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            ParticleEngine(SystemConfig(n_robots=n_robots, rbc_count=0, robot=robot,
+                                        force_extrapolation_fraction=suggested),
+                           Geometry(mask, dx), None, None, 1)

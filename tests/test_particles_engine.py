@@ -65,7 +65,8 @@ def _reference(engine, geometry, flow, actions, settings=None):
 def _step_against_reference(engine, geometry, flow, actions, settings=None):
     """One ``advance(actions, 1)`` against the reference: positions to 2e-5 µm (the engine's
     forces and grids are float32), orientations to 2e-6 rad, the periodic images crossed, and
-    the cap and push-back counters step by exactly the particles the reference flags."""
+    the cap, push-back and sub-step counters (all particles and robots) step by exactly the
+    particles the reference flags. Returns the reference's sub-steps M [E, N]."""
     expected = _reference(engine, geometry, flow, actions, settings)
     counters_before = {k: v.clone() for k, v in engine.counters.items()}
     image_before = engine.image.clone()
@@ -76,10 +77,14 @@ def _step_against_reference(engine, geometry, flow, actions, settings=None):
                                atol=2e-6)
     np.testing.assert_array_equal((engine.image - image_before).cpu().numpy(),
                                   expected["y_shift"])
-    caps = engine.counters["displacement_caps"] - counters_before["displacement_caps"]
-    pushes = engine.counters["wall_pushbacks"] - counters_before["wall_pushbacks"]
-    np.testing.assert_array_equal(caps.cpu().numpy(), expected["capped"].sum(-1))
-    np.testing.assert_array_equal(pushes.cpu().numpy(), expected["pushed"].sum(-1))
+    robots = engine.n_robots
+    flagged = {"displacement_caps": expected["capped"], "wall_pushbacks": expected["pushed"],
+               "substepped_steps": expected["substeps"] > 1}
+    for name, flags in flagged.items():
+        for counter, part in ((name, slice(None)), ("robot_" + name, slice(0, robots))):
+            step = engine.counters[counter] - counters_before[counter]
+            np.testing.assert_array_equal(step.cpu().numpy(), flags[:, part].sum(-1), counter)
+    return expected["substeps"]
 
 
 def test_reset_places_particles_without_overlap_inside_fluid_and_robots_in_upper_half(taichi_cpu):
@@ -101,10 +106,11 @@ def test_reset_places_particles_without_overlap_inside_fluid_and_robots_in_upper
 
 
 def check_contacts_walls_flow_and_caps(device="cpu"):
-    """Three steps against the reference with particles packed into contact with each other
-    and the walls (one behind the wall surface), so that pair forces, wall forces, the
-    displacement cap and the push-back all act. Also run on CUDA (tests/test_cuda.py)."""
-    engine = _crowded_engine(None, device=device)
+    """Three plain steps (``max_substeps`` = 1) against the reference with particles packed
+    into contact with each other and the walls (one behind the wall surface), so that pair
+    forces, wall forces, the displacement cap and the push-back all act. Also run on CUDA
+    (tests/test_cuda.py)."""
+    engine = _crowded_engine(None, device=device, max_substeps=1)
     pos = engine.position_um
     placed = {(0, 0): [3.3, 5.0],  # 0.1 µm from the left wall surface (x = 3.2)
               (0, 1): [6.0, 5.0],
@@ -123,6 +129,36 @@ def check_contacts_walls_flow_and_caps(device="cpu"):
         _step_against_reference(engine, geometry, flow, actions, CROWDED_SETTINGS)
     assert int(engine.counters["displacement_caps"].sum()) > 0
     assert int(engine.counters["wall_pushbacks"].sum()) > 0
+
+
+def check_substeps_match_reference(device="cpu"):
+    """Five steps against the reference (which implements the sub-step rule on its own, from
+    the configuration) with stiff contacts: the small fast robot (a = 0.5 µm, 5 bl/s) at the
+    wall and pressed against an RBC, a particle behind the wall surface (expelled within the
+    step by the held force over its sub-steps instead of pushed back), an RBC squeezed between
+    two others, a robot of 1.4 µm in wall contact on the periodic seam (its sub-steps cross
+    it). Every particle in contact sub-steps (M > 1) at some step, several up to
+    ``max_substeps``. Also run on CUDA."""
+    engine = _crowded_engine(None, device=device)
+    pos = engine.position_um
+    placed = {(0, 0): [3.62, 5.0],  # a = 0.5 µm: 0.42 µm from the wall surface (x = 3.2)
+              (0, 3): [5.32, 5.0],  # an RBC pressed against it (1.70 µm apart, cutoff 2.0)
+              (1, 3): [3.1, 12.0],  # behind the wall surface
+              (1, 4): [8.0, 20.0], (1, 5): [8.0, 22.35], (1, 6): [8.0, 17.65],  # squeezed
+              (2, 2): [4.4, 0.03],  # a = 1.4 µm, 1.2 µm from the wall, on the seam
+              (2, 1): [12.7, 3.0]}  # a = 1.0 µm, 0.1 µm from the right wall (x = 12.8)
+    for (env, particle), xy in placed.items():
+        pos[env, particle] = torch.tensor(xy, dtype=pos.dtype, device=pos.device)
+    engine.positions_changed()
+    actions = torch.tensor([[0, 0, 2], [3, 0, 0], [2, 0, 0]], dtype=torch.int32)
+    geometry, flow = _channel()
+    substeps = np.stack([_step_against_reference(engine, geometry, flow, actions,
+                                                 CROWDED_SETTINGS) for _ in range(5)])
+    most = substeps.max(axis=0)
+    for env, particle in placed:
+        assert most[env, particle] > 1, (env, particle, most)
+    assert most.max() == engine.config.max_substeps
+    assert int(engine.counters["robot_substepped_steps"].sum()) > 0
 
 
 def check_steps_across_neighbour_list_rebuilds(skin_um, device="cpu"):
@@ -178,6 +214,10 @@ def test_steps_match_numpy_reference_across_neighbour_list_rebuilds(taichi_cpu, 
 
 def test_one_step_matches_numpy_reference_in_open_box_with_passive_rotation(taichi_cpu):
     check_open_box_with_passive_rotation()
+
+
+def test_substepped_steps_match_the_numpy_reference(taichi_cpu):
+    check_substeps_match_reference()
 
 
 def test_zero_temperature_swimming_drifts_by_force_over_friction_times_time(taichi_cpu):

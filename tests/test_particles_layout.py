@@ -4,19 +4,22 @@ the CPU backend, 300 steps in calls of seven different lengths (odd and even, sh
 longer than one launch's unrolled steps), with random actions per call.
 
 Without fast math (a subprocess) every state array is bit-identical after every call:
-positions, orientations, images, y unwrapped, counters (caps, push-backs, list builds), the
-sensed concentration, and the caches that carry over between calls (Verlet lists, reference
-positions, wall force and flow at the particles); on the default bed with walls and flow,
-in a channel with bonded blockages, and in the wall-free periodic box with rotating RBCs; and
-a run that switches layouts between calls (through ``state_dict``) continues bit for bit.
+positions, orientations, images, y unwrapped, counters (caps, push-backs, list builds,
+sub-steps), the sensed concentration, and the caches that carry over between calls (Verlet
+lists, reference positions, wall force, flow and wall distance at the particles); on the
+default bed with walls and flow, in a channel with bonded blockages, and in the wall-free
+periodic box with rotating RBCs; and a run that switches layouts between calls (through
+``state_dict``) continues bit for bit.
 
 With Taichi's default fast math the compiler lowers the same expressions differently in the
 two kernels (the environment layout's sampling loop is vectorised), so the bilinear flow
-differs in the last float32 bit: the in-process check bounds positions at 1e-6 µm (measured
-after 300 steps on the default bed with this file's frequent push-backs: 1.2e-7 µm; 2e-8 µm
-with the default push-back threshold) and requires orientations, images and counters to be
-equal; so does the particle layout with CUDA's unroll (steps per launch). The particle layout
-itself is bit-identical with one and two threads.
+differs in the last float32 bit: the in-process check bounds positions at 1e-5 µm (measured
+on the default bed with this file's frequent push-backs: 2.5e-7 µm after 300 steps, 3.2e-6
+µm after 101 steps, where an RBC at 0.955 a from a wall, near the push-back threshold of
+0.9 a, had been pushed back a step earlier in one layout than in the other; the gap closed
+again) and requires orientations, images and counters to be equal; so does the particle
+layout with CUDA's unroll (steps per launch). The particle layout itself is bit-identical with
+one and two threads.
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from test_particles_engine import _channel
 
 from taichi_capillary.config import ConfigError
 from taichi_capillary.geometry import Geometry
-from taichi_capillary.particles import ParticleEngine, SystemConfig
+from taichi_capillary.particles import ParticleConfig, ParticleEngine, SystemConfig
 from taichi_capillary.particles.parallel import (
     STEPS_PER_LAUNCH_CUDA,
     default_steps_per_launch,
@@ -54,8 +57,8 @@ CLUSTER_UM = np.array([[6.4, 8.0], [8.8, 8.0], [7.6, 10.08], [5.2, 10.2], [9.9, 
 """Blockage centres in the channel (pairs at, inside and beyond the bond minimum)."""
 
 STATE = ("position_um", "orientation_rad", "image", "y_unwrapped_um", "step", "_counters",
-         "_neighbours", "_neighbour_count", "_reference", "_lookup", "_cache_valid",
-         "_anchor", "_tethered")
+         "_neighbours", "_neighbour_count", "_reference", "_lookup", "_wall_distance",
+         "_cache_valid", "_anchor", "_tethered")
 """Engine state compared after every call (the public state and the caches)."""
 
 
@@ -73,6 +76,11 @@ def scenario(name: str, bed: dict | None = None):
         # 8 envs x 138 particles: more than the 512 iterations Taichi's CPU backend gives one
         # thread, so the particle layout's loops really run on two threads
         return geometry, flow, _field_for(geometry), BED_SYSTEM, 8, None
+    if name == "small robots":  # 0.5 µm robots at 5 bl/s among RBCs: stiff contacts sub-step
+        geometry, flow = _channel()
+        system = {"n_robots": 3, "rbc_count": 9,
+                  "robot": ParticleConfig(radius_um=0.5, speed_bl_per_s=5.0)}
+        return geometry, flow, None, system, 3, None
     if name in ("blocked", "tethered"):
         geometry, flow = _channel()
         system = {"n_robots": 3, "rbc_count": 6, "n_blockages": 6,
@@ -140,11 +148,17 @@ def _bed_arrays(default_flow) -> dict[str, np.ndarray]:
             "dx_um": np.float64(default_flow.dx_um)}
 
 
-def _check_exercised(result: dict[str, np.ndarray], pushbacks: bool = True) -> None:
+def _check_exercised(result: dict[str, np.ndarray], pushbacks: bool = True,
+                     substeps: bool = False) -> None:
+    """List builds happened, and caps and push-backs, or (``substeps``) sub-steps (where
+    the contacts are resolved, nothing is capped), where asked."""
     counters = result["_counters"][-1].sum(0)
-    assert counters[0] > 0 and counters[2] > 2 * result["_counters"].shape[1], counters
+    assert counters[2] > 2 * result["_counters"].shape[1], counters
+    assert substeps or counters[0] > 0, counters
     if pushbacks:
         assert counters[1] > 0, counters
+    if substeps:
+        assert counters[6] > 0 and counters[7] > 0, counters
     assert np.isfinite(result["position_um"]).all()
 
 
@@ -172,9 +186,9 @@ def test_layout_is_chosen_by_arch_and_validated(taichi_cpu):
 
 
 def test_particle_layout_steps_match_the_numpy_reference(taichi_cpu, monkeypatch):
-    """Two reference checks of tests/test_particles_engine.py (contacts, walls, flow, caps and
-    push-backs; the open box with rotating RBCs), with the engines built in the particle
-    layout (its steps across list rebuilds are covered by the comparisons below)."""
+    """Three reference checks of tests/test_particles_engine.py (contacts, walls, flow, caps
+    and push-backs; sub-steps; the open box with rotating RBCs), with the engines built in the
+    particle layout (its steps across list rebuilds are covered by the comparisons below)."""
     sys.path.insert(0, str(Path(__file__).parent))
     import test_particles_engine as engine_tests
 
@@ -182,6 +196,7 @@ def test_particle_layout_steps_match_the_numpy_reference(taichi_cpu, monkeypatch
                         functools.partial(ParticleEngine, layout="particle"))
     assert engine_tests._crowded_engine(None).layout == "particle"
     engine_tests.check_contacts_walls_flow_and_caps()
+    engine_tests.check_substeps_match_reference()
     engine_tests.check_open_box_with_passive_rotation()
 
 
@@ -197,10 +212,10 @@ def bed_runs(default_flow):
 
 
 def _assert_follows(particle: dict[str, np.ndarray], env: dict[str, np.ndarray]) -> None:
-    """Fast math: positions within 1e-6 µm, the discrete state equal."""
-    np.testing.assert_allclose(particle["position_um"], env["position_um"], rtol=0, atol=1e-6)
+    """Fast math: positions within 1e-5 µm, the discrete state equal."""
+    np.testing.assert_allclose(particle["position_um"], env["position_um"], rtol=0, atol=1e-5)
     np.testing.assert_allclose(particle["y_unwrapped_um"], env["y_unwrapped_um"], rtol=0,
-                               atol=1e-6)
+                               atol=1e-5)
     np.testing.assert_allclose(particle["sensed"], env["sensed"], rtol=0, atol=1e-5)
     for key in ("orientation_rad", "image", "step", "_counters", "_neighbour_count",
                 "_cache_valid"):
@@ -267,9 +282,10 @@ def test_particle_layout_is_bit_identical_with_one_and_two_threads(bed_runs, def
 
 
 def test_layouts_are_bit_identical_without_fast_math(default_flow, tmp_path):
-    cases = ("bed", "blocked", "tethered", "open box", "overflow")
+    cases = ("bed", "blocked", "tethered", "open box", "overflow", "small robots")
     specs = [f"{name}:{layout}:-" for name in cases for layout in ("environment", "particle")]
-    specs += ["blocked:environment:3", "blocked:particle:3", "tethered:particle:3"]
+    specs += ["blocked:environment:3", "blocked:particle:3", "tethered:particle:3",
+              "small robots:particle:3"]
     runs = _run_elsewhere(tmp_path, default_flow, 2, False, specs)
     assert runs["overflow:environment:-"]["_counters"][-1][:, 3].sum() > 0  # lists overflowed
     tethered = runs["tethered:environment:-"]["_tethered"]
@@ -279,13 +295,14 @@ def test_layouts_are_bit_identical_without_fast_math(default_flow, tmp_path):
                                       f"tethered:particle:3: {key}")
     for name in cases:
         env = runs[f"{name}:environment:-"]
-        _check_exercised(env, pushbacks=name not in ("open box", "overflow"))
+        _check_exercised(env, pushbacks=name not in ("open box", "overflow", "small robots"),
+                         substeps=name == "small robots")
         for key, value in runs[f"{name}:particle:-"].items():
             np.testing.assert_array_equal(value, env[key], f"{name}: {key}")
-    for spec in ("blocked:environment:3", "blocked:particle:3"):  # switched after 3 calls
-        for key, value in runs[spec].items():
-            np.testing.assert_array_equal(value, runs["blocked:environment:-"][key],
-                                          f"{spec}: {key}")
+    for spec in ("blocked:environment:3", "blocked:particle:3", "small robots:particle:3"):
+        for key, value in runs[spec].items():  # switched after 3 calls
+            reference = runs[spec.rsplit(":", 2)[0] + ":environment:-"]
+            np.testing.assert_array_equal(value, reference[key], f"{spec}: {key}")
     assert runs["open box:particle:-"]["orientation_rad"][-1, :, 4:].std() > 0.1  # RBCs turn
 
 

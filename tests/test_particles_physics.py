@@ -140,9 +140,10 @@ def test_no_particle_centre_enters_a_wall_in_a_long_run_of_small_fast_robots(def
     particle_steps = n_envs * engine.n_particles * 10_000
     # The WCA wall force, not the push-back (at 0.3 a), holds the particles off: at 0.5 a the
     # wall energy is ~4,000 kT, and the swimming robots balance their swim force near 0.95 a.
-    # Measured: 0.66 at these samples, 0.57 over every step of this run (one Brownian kick of
-    # the 0.5 µm robots is 0.09 a per standard deviation).
-    assert lowest > 0.5, f"lowest d/a = {lowest:.3f}; counters = {counters}"
+    # Measured: 0.80 at these samples, 0.78 over every step of this run, where the robots'
+    # wall contacts are sub-stepped (with plain 2 ms steps, max_substeps = 1: 0.66 and 0.57,
+    # one Brownian kick of the 0.5 µm robots being 0.09 a per standard deviation).
+    assert lowest > 0.7, f"lowest d/a = {lowest:.3f}; counters = {counters}"
     assert counters["wall_pushbacks"] <= 1e-5 * particle_steps
     assert counters["neighbour_list_overflows"] == 0
     assert np.isfinite(engine.position_um.numpy()).all()

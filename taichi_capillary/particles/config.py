@@ -66,8 +66,9 @@ class SystemConfig:
     rotation_rate_rad_s: float = 10.472
     """Robot turning rate while rotating, rad/s (600 deg/s); CCW positive."""
     displacement_cap_fraction: float = 0.1
-    """Cap on the deterministic (force + swim) displacement per step, as a fraction of the
-    particle radius; every capped step is counted."""
+    """Cap on the deterministic (force + swim) displacement of one update (a step, or each
+    sub-step of a sub-stepped one), as a fraction of the particle radius; every capped step is
+    counted (once)."""
     force_extrapolation_fraction: float = 0.7
     """Below this fraction of sigma the WCA force (pair and wall) is held at its value there, so
     that a deep overlap gives a large but finite push (the displacement cap then limits the
@@ -75,11 +76,40 @@ class SystemConfig:
     it above the largest swim force of the grid, a = 3 µm at 5 bl/s: 352 kT/µm against 872
     (robot-robot), 1163 (robot-RBC) and 1744 (wall) kT/µm, where 0.8 gave 142, 189 and 284.
     Above 0.7 sigma the true WCA force acts; those robots stop at 0.75 sigma (pair) and 0.79
-    sigma_w (wall), where the Euler step is stable. The engine warns when a robot's swim force
-    exceeds the held force."""
+    sigma_w (wall), where the Euler step is stable. Loads add up in a queue: the engine warns
+    when all the env's robots pushing in single file would exceed a held force
+    (``ParticleEngine.queue_loads``: n F on the head's contact, (n - 1) F robot-robot), which
+    for 10 robots of 3 µm at 5 bl/s needs 0.63."""
     wall_pushback_fraction: float = 0.3
     """A particle whose centre ends a step closer than this fraction of its radius to the wall
     (or inside it) is moved back out along the wall normal to that distance; counted."""
+    substep_stiffness: float = 1.0
+    """Largest stiffness h of one Euler–Maruyama update (dimensionless): h = D_t dt V'' / kT,
+    with V'' (kT/µm²) the particle's WCA stiffness against the wall plus its pair contacts,
+    evaluated ``substep_margin`` closer than at the step's start. A particle whose step could
+    meet a larger h takes M = ceil(h / substep_stiffness) sub-steps of dt / M (at most
+    ``max_substeps``; ``kernels.substep_count``); every other particle takes the plain step.
+    Explicit Euler is unstable above h = 2 and overshoots the contact's balance above 1; at
+    dt = 2 ms a wall contact has h = 2.35 at sigma_w for a = 0.5 µm, 0.40 at 0.9 µm, 0.11 at
+    1.4 µm (V'' = 456 kT / sigma_w² there, growing as d^-14 deeper in). With 1, robots of
+    1.4 µm in thermal wall contact keep plain steps; pressed by their swim below 0.95 sigma_w
+    or deep in an RBC contact they take 2 (see ``benchmarks/contact_caps.py``)."""
+    max_substeps: int = 64
+    """Most sub-steps of one step (1: plain dt steps for every particle, as without
+    sub-steps). Small robots in wall contact take this many (their rule asks for more): it
+    sets how well their contact is resolved. The density of a passive 0.5 µm particle deep
+    in a flat wall's contact layer, P(d < 0.9 sigma_w), is 1.3-1.4x its Boltzmann value with
+    64 (2.1x with 32, ~1400x with plain 2 ms steps, 2 % of which are capped), and the robots'
+    caps per robot-step on the default bed drop from 1e-2 (a = 0.5 µm, 5 bl/s) to none
+    measured."""
+    substep_margin: float = 4.0
+    """How far a particle may move towards a contact during its step, in its thermal steps
+    sqrt(2 D_t dt): the sub-step rule evaluates the wall stiffness at the wall distance less
+    this many thermal steps and the plain step's deterministic displacement (forces, swim,
+    flow), and a pair's at its distance less this many thermal steps of each particle and the
+    swim step of each robot of the pair. The 0.5 µm flat-wall density above is 1.4x its
+    Boltzmann value with 4 (64 sub-steps), 2.9x with 3 and 13x with 2: particles that reach
+    the contact within a step with too few sub-steps land too deep."""
     wall_normal_smoothing_px: float = 1.0
     """Gaussian smoothing (pixels) of the signed distance before its gradient gives the normal."""
     neighbour_skin_um: float = 2.0
@@ -148,6 +178,12 @@ class SystemConfig:
         require(0 < self.force_extrapolation_fraction < 1,
                 "force_extrapolation_fraction must be in (0, 1)")
         require(0 <= self.wall_pushback_fraction < 1, "wall_pushback_fraction must be in [0, 1)")
+        require(self.substep_stiffness > 0,
+                f"substep_stiffness must be positive, got {self.substep_stiffness}")
+        require(1 <= self.max_substeps <= 1024,
+                f"max_substeps must be in [1, 1024], got {self.max_substeps}")
+        require(self.substep_margin >= 0,
+                f"substep_margin must be >= 0, got {self.substep_margin}")
         require(self.wall_normal_smoothing_px >= 0, "wall_normal_smoothing_px must be >= 0")
         require(self.neighbour_skin_um > 0, "neighbour_skin_um must be positive")
         require(1 <= self.neighbour_capacity <= 256, "neighbour_capacity must be in [1, 256]")

@@ -70,12 +70,18 @@ MAX_PARTICLES_PER_ENV = 512
 whose compile time grows with their size: about 10 s at 256)."""
 
 COUNTER_NAMES = ("displacement_caps", "wall_pushbacks", "neighbour_list_builds",
-                 "neighbour_list_overflows")
+                 "neighbour_list_overflows", "robot_displacement_caps", "robot_wall_pushbacks",
+                 "substepped_steps", "robot_substepped_steps")
+"""Safety counters in the order of ``kernels.N_COUNTERS`` (``ParticleEngine.counters``): caps
+and push-backs of all particles, Verlet-list builds and overflows, the caps and push-backs of
+the robots alone (particles ``0 .. n_robots-1``), whose rates per robot-step the RBCs do not
+dilute, and the particle-steps and robot-steps taken in sub-steps (``kernels.move_particle``)."""
 
 
 class ContactForceWarning(UserWarning):
-    """A robot's swim force exceeds the WCA force held below ``force_extrapolation_fraction``
-    x sigma, so robots can pass through each other, RBCs or walls."""
+    """The swim forces of a queue of robots (``ParticleEngine.queue_loads``) exceed the WCA
+    force held below ``force_extrapolation_fraction`` x sigma, so robots can pass through each
+    other, RBCs or walls."""
 
 
 class ParticleEngine(EngineInputs):
@@ -99,8 +105,9 @@ class ParticleEngine(EngineInputs):
             ``parallel``, for GPUs) or "auto" (particle on CUDA, environment on the CPU). Both
             give the same trajectories for a seed bit for bit without fast math; with Taichi's
             fast math (the default) the compilers round the interpolated flow differently in
-            the last float32 bit, positions differ by up to ~4e-7 µm after 300 steps and, as
-            for any chaotic dynamics, by more over long runs (statistics are the same). The
+            the last float32 bit, positions differ by up to ~3e-6 µm in 300 steps (a
+            push-back one step apart) and, as for any chaotic dynamics, by more over long runs
+            (statistics are the same). The
             particle layout has been tested on the CPU backend only so far (no GPU was
             available); ``layout="environment"`` is the fallback on CUDA.
     """
@@ -269,6 +276,7 @@ class ParticleEngine(EngineInputs):
         self._tethered = torch.zeros((e, n), dtype=torch.int32, **options)
         self._tethers = bool(self.n_blockages > 0 and self.config.tether_stiffness_kt_per_um2 > 0)
         self._lookup = torch.zeros((e, n, 4), dtype=torch.float32, **options)
+        self._wall_distance = torch.zeros((e, n), dtype=torch.float32, **options)
         self._failures = torch.zeros(e, dtype=torch.int32, **options)
         self._cache_valid = torch.zeros(e, dtype=torch.int32, **options)
         self._idle = torch.full((e, max(self.n_robots, 1)), ACTION_IDLE, dtype=torch.int32,
@@ -303,8 +311,9 @@ class ParticleEngine(EngineInputs):
         """Set per-environment robot radius (µm), swim speed (body lengths/s), flow scale
         (fraction of the swim speed) and seed; arguments left None keep their values.
 
-        Warns (``ContactForceWarning``) when a robot's swim force exceeds the WCA force held
-        below ``force_extrapolation_fraction`` x sigma (see :meth:`contact_forces`)."""
+        Warns (``ContactForceWarning``) when the swim forces of a queue of the env's robots
+        exceed the WCA force held below ``force_extrapolation_fraction`` x sigma (see
+        :meth:`contact_forces` and :meth:`queue_loads`)."""
         self._set_parameters(radius_um, speed_bl_per_s, flow_scale, seed, stacklevel=4)
 
     def _set_parameters(self, radius_um: Any = None, speed_bl_per_s: Any = None,
@@ -391,33 +400,56 @@ class ParticleEngine(EngineInputs):
                                          cfg.force_extrapolation_fraction)
         return out
 
+    def queue_loads(self) -> dict[str, np.ndarray]:
+        """Per env [E] (kT/µm): the largest load each contact of a robot carries when all
+        ``n_robots`` robots of the env push in single file (the rule of the overload warning).
+        A queue of n robots swimming into a wall, an RBC or a blockage presses its head contact
+        with n F (F = ``contact_forces()["swim"]``) and the robot-robot contact behind the head
+        with (n - 1) F (two queues meeting head on load their contact less: with min(k, n - k)
+        F); so ``robot-robot`` carries (n - 1) F, the others n F."""
+        forces = self.contact_forces()
+        swim = forces.pop("swim")
+        n = self.n_robots
+        return {name: (n - 1 if name == "robot-robot" else n) * swim for name in forces}
+
     def _check_contact_forces(self, stacklevel: int) -> None:
-        """Warn when a robot's swim force exceeds a held WCA force (SPEC section 5): then the
-        robots can pass through each other, RBCs or walls."""
+        """Warn when the swim forces of a queue of the env's robots exceed a held WCA force
+        (SPEC section 5, :meth:`queue_loads`): then the robots can pass through each other,
+        RBCs or walls."""
         cfg = self.config
         if self.n_robots == 0 or cfg.temperature_k == 0 or cfg.wca_epsilon_kt == 0:
             return  # no robots, or no interactions at all
         forces = self.contact_forces()
         swim = forces.pop("swim")
-        weak = {name: held for name, held in forces.items() if bool((swim > held).any())}
+        loads = self.queue_loads()
+        weak = {name: held for name, held in forces.items() if bool((loads[name] > held).any())}
         if not weak:
             return
-        ratio = np.max(np.stack([swim / held for held in weak.values()]), axis=0)
+        ratio = np.max(np.stack([loads[name] / held for name, held in weak.items()]), axis=0)
         worst = int(np.argmax(ratio))
         count = int((ratio > 1).sum())
         radius = self._robot_settings["radius"].numpy()[worst : worst + 1]
         speed = float(self._robot_settings["speed"][worst])
-        needed = min(float(fraction_for_force_numpy(swim[worst], cutoff, cfg.wca_epsilon_kt)[0])
+        needed = min(float(fraction_for_force_numpy(loads[name][worst], cutoff,
+                                                    cfg.wca_epsilon_kt)[0])
                      for name, cutoff in self._contact_cutoffs(radius).items() if name in weak)
-        held = ", ".join(f"{float(value[worst]):.0f} kT/µm ({name})"
+        held = ", ".join(f"{float(loads[name][worst]):.0f} kT/µm on a held "
+                         f"{float(value[worst]):.0f} kT/µm ({name})"
                          for name, value in weak.items())
+        n = self.n_robots
+        queue = ("one robot" if n == 1 else
+                 f"a queue of its {n} robots in single file ({n} F on the head's contact with "
+                 f"a wall, an RBC or a blockage, {n - 1} F on the robot-robot contact behind "
+                 f"it)")
         warnings.warn(
-            f"in {count} of {self.n_envs} env(s) the robots' swim force exceeds the WCA force "
-            f"held below force_extrapolation_fraction = {cfg.force_extrapolation_fraction:g} "
-            f"sigma: robots of radius {float(radius[0]):g} µm at {speed:g} body lengths/s push "
-            f"with {float(swim[worst]):.0f} kT/µm against a held {held}, so they can pass "
-            f"through each other, RBCs or walls. Set SystemConfig.force_extrapolation_fraction "
-            f"to {math.floor(needed * 100) / 100:.2f} or less (or use slower or smaller robots).",
+            f"in {count} of {self.n_envs} env(s) the robots' swim force F exceeds the WCA "
+            f"force held below force_extrapolation_fraction = "
+            f"{cfg.force_extrapolation_fraction:g} sigma when {queue} pushes: robots of radius "
+            f"{float(radius[0]):g} µm at {speed:g} body lengths/s push with "
+            f"F = {float(swim[worst]):.0f} kT/µm each, {held}, so they can pass through each "
+            f"other, RBCs or walls. Set SystemConfig.force_extrapolation_fraction to "
+            f"{math.floor(needed * 100) / 100:.2f} or less (or use slower, smaller or fewer "
+            f"robots).",
             ContactForceWarning, stacklevel=stacklevel)
 
     # ------------------------------------------------------------------------------------------
@@ -495,12 +527,13 @@ class ParticleEngine(EngineInputs):
             self.position_um, self.orientation_rad, self.image, self.y_unwrapped_um,
             self._params, self._env_params, self._actions(actions), self._seed, self.step,
             self._counters, self._grid, self._normal, self._neighbours, self._neighbour_count,
-            self._reference, self._anchor, self._lookup, self._cache_valid, int(n_steps),
-            self.n_robots,
+            self._reference, self._anchor, self._lookup, self._wall_distance, self._cache_valid,
+            int(n_steps), self.n_robots,
             self.width_um, self.height_um, 1.0 / self.dx_um, self.periodic_x, self.has_walls,
             self.has_grid, epsilon, cfg.force_extrapolation_fraction,
             cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, cfg.neighbour_skin_um,
-            int(cfg.rbc_rotational_diffusion), self._capacity, self._block, self._spread,
+            int(cfg.rbc_rotational_diffusion), cfg.substep_stiffness, cfg.max_substeps,
+            cfg.substep_margin, self._capacity, self._block, self._spread,
             self.n_blockages > 0, self.n_particles - self.n_blockages, cfg.bond_cutoff_sigma,
             cfg.bond_epsilon_kt, self._sense, self._field_or_dummy, self._field_inv_dx,
             self._sensed, self._tethers, self._tethered, cfg.tether_stiffness_kt_per_um2,
@@ -537,8 +570,10 @@ class ParticleEngine(EngineInputs):
 
     @property
     def counters(self) -> dict[str, torch.Tensor]:
-        """Safety counters per env [E] (int64): displacement caps, wall push-backs, Verlet-list
-        builds and overflows, accumulated since construction."""
+        """Safety counters per env [E] (int64, ``COUNTER_NAMES``): displacement caps, wall
+        push-backs, Verlet-list builds and overflows, the robots' own caps and push-backs, and
+        the sub-stepped particle- and robot-steps, accumulated since construction. A capped
+        step counts once however many of its sub-steps were capped."""
         return {name: self._counters[:, k].clone() for k, name in enumerate(COUNTER_NAMES)}
 
     def position_unwrapped_um(self) -> torch.Tensor:
@@ -571,11 +606,13 @@ class ParticleEngine(EngineInputs):
 
     _STATE_TENSORS = ("position_um", "orientation_rad", "y_unwrapped_um", "image", "step",
                       "reset_count", "_counters", "_seed", "_neighbours", "_neighbour_count",
-                      "_reference", "_anchor", "_tethered", "_lookup", "_cache_valid")
-    _OPTIONAL_STATE = ("_anchor", "_tethered")  # absent from states saved before tethers
+                      "_reference", "_anchor", "_tethered", "_lookup", "_wall_distance",
+                      "_cache_valid")
+    _OPTIONAL_STATE = ("_anchor", "_tethered", "_wall_distance")  # absent from older states
     _PER_PARTICLE_STATE = ("position_um", "orientation_rad", "y_unwrapped_um", "image",
                            "_neighbours", "_neighbour_count", "_reference", "_anchor",
-                           "_tethered", "_lookup")  # [E, N, ...]; the rest is per env
+                           "_tethered", "_lookup", "_wall_distance")  # [E, N, ...]; the rest
+    # is per env
 
     def particle_state_dict(self, keep: Any) -> dict[str, Any]:
         """:meth:`state_dict` of the particles ``keep`` only (increasing indices into [N]), for
@@ -606,11 +643,20 @@ class ParticleEngine(EngineInputs):
         for name in self._STATE_TENSORS:
             target = getattr(self, name)
             if name in self._OPTIONAL_STATE and name not in state:
-                target.zero_()  # no tethers
+                target.zero_()  # no tethers; the wall distances are looked up (cache below)
                 continue
             value = state[name]
+            if name == "_counters" and value.shape[:1] == target.shape[:1] and (
+                    value.shape[1] < target.shape[1]):
+                # saved before the robots' own counters: those start from zero
+                value = torch.cat([value, value.new_zeros(
+                    (value.shape[0], target.shape[1] - value.shape[1]))], dim=1)
             if tuple(value.shape) != tuple(target.shape):
                 raise ValueError(f"engine state {name!r} has shape {tuple(value.shape)}, this "
                                  f"engine expects {tuple(target.shape)}: different system size")
             target.copy_(value.to(target.device))
+        if "_wall_distance" not in state:
+            # a state saved before the cached wall distances: all lookups are made afresh
+            # (with fast math they may differ from the saved ones in the last bit)
+            self._cache_valid.zero_()
         self._sensed_valid = False

@@ -92,6 +92,23 @@ def wall_force_magnitude(distance, radius, epsilon, extrapolation):
     return ti.select(distance < radius, _wca_force_over_r(d * d, sigma2, epsilon) * d, 0.0)
 
 
+@ti.func
+def wca_stiffness(distance, cutoff, epsilon, extrapolation):
+    """V''(r) (kT/µm²) of the WCA potential of cutoff ``cutoff`` (a_i + a_j for a pair, a for
+    a wall) at distance ``distance``: ``4 eps (156 s^12 / r^14 - 42 s^6 / r^8)``, held at its
+    value at ``extrapolation`` sigma below that (the largest stiffness the held force meets),
+    zero from the cutoff on. The sub-step rule (``kernels.substep_count``) scales it by the
+    mobility and the step."""
+    sigma2 = cutoff * cutoff * SIGMA_OVER_CUTOFF_SQ
+    limit = cutoff * (SIGMA_OVER_CUTOFF * extrapolation)
+    r = ti.max(distance, limit)
+    inv_r2 = 1.0 / (r * r)
+    s6 = sigma2 * inv_r2
+    s6 = s6 * s6 * s6
+    return ti.select(distance < cutoff, 4.0 * epsilon * (156.0 * s6 * s6 - 42.0 * s6) * inv_r2,
+                     0.0)
+
+
 @ti.kernel
 def evaluate_pair_force(
     dx: ti.types.ndarray(dtype=ti.f32, ndim=1), dy: ti.types.ndarray(dtype=ti.f32, ndim=1),
@@ -153,6 +170,20 @@ def wca_force_magnitude_numpy(r, cutoff: float, epsilon: float = 1.0,
         s6 = (sigma / r_eff) ** 6
         force = 24.0 * epsilon * (2.0 * s6 * s6 - s6) / r_eff
     return np.where(r < cutoff, force, 0.0)
+
+
+def wca_stiffness_numpy(r, cutoff, epsilon: float = 1.0,
+                        extrapolation: float = 0.0) -> np.ndarray:
+    """V''(r) (kT/µm²) of WCA for cutoff(s) ``cutoff`` (``a`` for a wall), held at its value
+    at ``extrapolation`` sigma below that (the twin of :func:`wca_stiffness`); zero from the
+    cutoff on."""
+    r = np.asarray(r, dtype=np.float64)
+    sigma = np.asarray(cutoff, dtype=np.float64) * 2.0 ** (-1.0 / 6.0)
+    r_eff = np.maximum(r, extrapolation * sigma)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        s6 = (sigma / r_eff) ** 6
+        stiffness = 4.0 * epsilon * (156.0 * s6 * s6 - 42.0 * s6) / r_eff ** 2
+    return np.where(r < cutoff, stiffness, 0.0)
 
 
 def held_force_numpy(cutoff, epsilon: float, extrapolation: float) -> np.ndarray:

@@ -8,7 +8,9 @@ within the cutoff in the same order whatever the list holds beyond them, so the 
 depend on when the list was built (with Taichi's default fast math the compiler may still
 contract the sum differently for lists of different lengths, so runs with another skin or
 capacity agree to ~1e-7 µm, and bit for bit with ``fast_math=False``:
-tests/test_particles_neighbours.py).
+tests/test_particles_neighbours.py). The same gather sums the stiffness of i's contacts for
+the sub-step rule (``kernels.substep_count``), and a sub-stepping particle gathers again at
+each sub-step's position (:func:`gather_pair_force_at`) from partners held at the step's start.
 
 The per-pair and per-particle pieces are shared by the two layouts, so both test and sum the
 same expressions: :func:`in_list_reach` (one pair, by both list builders),
@@ -24,7 +26,12 @@ import taichi as ti
 
 from taichi_capillary.grid import minimum_image_within
 from taichi_capillary.particles.arrays import F32_3, F64_3, I32_2, I32_3
-from taichi_capillary.particles.forces import SIGMA_OVER_CUTOFF, bond_force, pair_force
+from taichi_capillary.particles.forces import (
+    SIGMA_OVER_CUTOFF,
+    bond_force,
+    pair_force,
+    wca_stiffness,
+)
 
 
 @ti.func
@@ -146,19 +153,34 @@ def moved_past_skin(e, i, x, y, reference: F64_3, skin, width, height, periodic_
 
 
 @ti.func
-def gather_pair_force(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
-                      neighbour_count: I32_2, width, height, periodic_x, epsilon, extrapolation,
-                      bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon):
-    """The pair force (f_x, f_y) on particle i of env e: WCA over its list in ascending j (all
-    j when the list overflowed); with ``bonds`` (compile-time), pairs of particles >=
-    ``first_bonded`` (the blockages) take the Lennard-Jones bond instead."""
+def pair_reach(i, j, params: F32_3, e, n_robots, swim_step, margin):
+    """How far particles i and j may approach each other during a step (µm): ``margin``
+    thermal steps of each (sqrt(2 D_t dt), ``params[e, k, 2]``) plus the swim step of each
+    robot (k < ``n_robots``), whatever its action. The sub-step rule evaluates their
+    contact's stiffness that much closer (``kernels.substep_count``)."""
+    swim_i = ti.select(i < n_robots, swim_step, 0.0)
+    swim_j = ti.select(j < n_robots, swim_step, 0.0)
+    return margin * (params[e, i, 2] + params[e, j, 2]) + swim_i + swim_j
+
+
+@ti.func
+def gather_pair_force_at(e, i, xi, yi, position: F64_3, params: F32_3, neighbours: I32_3,
+                         neighbour_count: I32_2, width, height, periodic_x, epsilon,
+                         extrapolation, bonds: ti.template(), first_bonded, bond_cutoff_sigma,
+                         bond_epsilon, n_robots, swim_step, margin):
+    """The pair force (f_x, f_y) on particle i of env e at (xi, yi), its partners where
+    ``position`` holds them: WCA over its list in ascending j (all j when the list overflowed
+    its capacity); with ``bonds`` (compile-time), pairs of particles >= ``first_bonded`` (the
+    blockages) take the Lennard-Jones bond instead. Also returns, for the sub-step rule, the
+    summed stiffness V''(r - reach) (kT/µm², ``forces.wca_stiffness``; ``pair_reach``) of its
+    WCA contacts (r < cutoff: the pairs every list holds, so the sum does not depend on when
+    the list was built either; bonds not counted)."""
     n = position.shape[1]
     capacity = neighbours.shape[2]
-    xi = position[e, i, 0]
-    yi = position[e, i, 1]
     ai = params[e, i, 0]
     fxi = 0.0
     fyi = 0.0
+    stiffness = 0.0
     count = neighbour_count[e, i]
     scan_all = count > capacity
     stop = ti.select(scan_all, n, count)
@@ -169,36 +191,54 @@ def gather_pair_force(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
         dx = ti.cast(minimum_image_within(position[e, j, 0] - xi, width, periodic_x), ti.f32)
         dy = ti.cast(minimum_image_within(position[e, j, 1] - yi, height, 1), ti.f32)
         cutoff = ai + params[e, j, 0]
+        r2 = dx * dx + dy * dy
+        contact = j != i and r2 < cutoff * cutoff
         if ti.static(bonds):
             if i >= first_bonded and j >= first_bonded:
+                contact = False
                 if j != i:
                     fx, fy = bond_force(dx, dy, cutoff, bond_cutoff_sigma, bond_epsilon,
                                         extrapolation)
                     fxi += fx
                     fyi += fy
-            elif j != i and dx * dx + dy * dy < cutoff * cutoff:
-                fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
-                fxi += fx
-                fyi += fy
-        elif j != i and dx * dx + dy * dy < cutoff * cutoff:
+        if contact:
             fx, fy = pair_force(dx, dy, cutoff, epsilon, extrapolation)
             fxi += fx
             fyi += fy
-    return fxi, fyi
+            reach = pair_reach(i, j, params, e, n_robots, swim_step, margin)
+            stiffness += wca_stiffness(ti.sqrt(r2) - reach, cutoff, epsilon, extrapolation)
+    return fxi, fyi, stiffness
+
+
+@ti.func
+def gather_pair_force(e, i, position: F64_3, params: F32_3, neighbours: I32_3,
+                      neighbour_count: I32_2, width, height, periodic_x, epsilon, extrapolation,
+                      bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon,
+                      n_robots, swim_step, margin):
+    """:func:`gather_pair_force_at` particle i's own position in ``position``: (f_x, f_y,
+    stiffness)."""
+    return gather_pair_force_at(e, i, position[e, i, 0], position[e, i, 1], position, params,
+                                neighbours, neighbour_count, width, height, periodic_x,
+                                epsilon, extrapolation, bonds, first_bonded, bond_cutoff_sigma,
+                                bond_epsilon, n_robots, swim_step, margin)
 
 
 @ti.func
 def accumulate_pair_forces(e, position: F64_3, params: F32_3, neighbours: I32_3,
-                           neighbour_count: I32_2, force: ti.template(), width, height,
-                           periodic_x, epsilon, extrapolation, bonds: ti.template(),
-                           first_bonded, bond_cutoff_sigma, bond_epsilon):
+                           neighbour_count: I32_2, force: ti.template(),
+                           stiffness: ti.template(), width, height, periodic_x, epsilon,
+                           extrapolation, bonds: ti.template(), first_bonded, bond_cutoff_sigma,
+                           bond_epsilon, n_robots, swim_step, margin):
     """The pair forces of env ``e`` (the environment layout) into the local buffer ``force``
-    (x, y per particle): :func:`gather_pair_force` for each i. Pure gather (no scatter); each
-    particle's force is stored once (the kernels avoid interleaving stores with loads, which
-    would make every later array access reload its address)."""
+    (x, y per particle) and their stiffness into ``stiffness``: :func:`gather_pair_force` for
+    each i. Pure gather (no scatter); each particle's force is stored once (the kernels avoid
+    interleaving stores with loads, which would make every later array access reload its
+    address)."""
     for i in range(position.shape[1]):
-        fx, fy = gather_pair_force(e, i, position, params, neighbours, neighbour_count, width,
-                                   height, periodic_x, epsilon, extrapolation, bonds,
-                                   first_bonded, bond_cutoff_sigma, bond_epsilon)
+        fx, fy, k = gather_pair_force(e, i, position, params, neighbours, neighbour_count,
+                                      width, height, periodic_x, epsilon, extrapolation, bonds,
+                                      first_bonded, bond_cutoff_sigma, bond_epsilon, n_robots,
+                                      swim_step, margin)
         force[2 * i] = fx
         force[2 * i + 1] = fy
+        stiffness[i] = k

@@ -38,8 +38,9 @@ layout's short sampling loop is vectorised 4-wide (masked gathers) and this one 
 under fast math the backend may reassociate and fuse multiply-adds (the host has FMA), which it
 does differently in the two. The interpolated flow then differs in the last float32 bit (seen
 in the cached lookups after the first step) and trajectories drift apart slowly: after 300
-steps on the default bed 2e-8 µm (1.2e-7 µm with frequent push-backs), in a channel with bonded
-blockages 3.5e-7 µm (tests/test_particles_layout.py).
+steps on the default bed with frequent push-backs 2.5e-7 µm (3.2e-6 µm on the way, where a
+particle near the push-back threshold was pushed back a step earlier in one layout), in a
+channel with bonded blockages 3.5e-7 µm (tests/test_particles_layout.py).
 
 Launches per ``advance(n)``: ``begin_kernel`` (start-of-call flag and lookup refresh),
 ceil(n / steps_per_launch) ``steps_kernel`` launches (the steps unrolled with ``ti.static``; a
@@ -82,6 +83,10 @@ from taichi_capillary.particles.kernels import (
     COUNTER_LIST_BUILDS,
     COUNTER_LIST_OVERFLOWS,
     COUNTER_PUSHBACKS,
+    COUNTER_ROBOT_CAPS,
+    COUNTER_ROBOT_PUSHBACKS,
+    COUNTER_ROBOT_SUBSTEPPED,
+    COUNTER_SUBSTEPPED,
     look_up_and_push_back,
     move_particle,
     refresh_lookup,
@@ -147,34 +152,48 @@ def rebuild_if_flagged(e, i, flag, position: F64_3, params: F32_3, neighbours: I
 def update_particle(
     e, i, s, source: F64_3, orientation: F64_2, image: I32_2, params: F32_3,
     env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1, counters: I64_2,
-    pair_x, pair_y, lookup: F32_3, n_robots, width, height, periodic_x, cap_fraction,
-    rotate_passive, tethers: ti.template(), anchor: F64_3, tethered: I32_2, tether_stiffness,
-    tether_reach,
+    neighbours: I32_3, neighbour_count: I32_2, pair_x, pair_y, pair_stiffness, lookup: F32_3,
+    wall_distance: F32_2, grid: F32_3, normal: F32_3, n_robots, width, height, inv_dx,
+    periodic_x, has_walls, epsilon, extrapolation, cap_fraction, rotate_passive,
+    bonds: ti.template(), first_bonded, bond_cutoff_sigma, bond_epsilon, substep_stiffness,
+    max_substeps, substep_margin, tethers: ti.template(), anchor: F64_3, tethered: I32_2,
+    tether_stiffness, tether_reach,
 ):
     """Step ``s`` of the call for particle i of env e: the update from its position in
-    ``source`` with the pair force (pair_x, pair_y) and the cached wall force and flow, and the
-    wrap (the update loop of ``kernels.advance_environment`` for one particle); returns the
-    new (x, y), which the caller stores."""
+    ``source`` (every particle at the step's start) with the pair force (pair_x, pair_y) and
+    stiffness, the cached wall force, flow and wall distance (sub-steps where a contact is
+    stiff, ``kernels.move_particle``), and the wrap (the update loop of
+    ``kernels.advance_environment`` for one particle); returns the new (x, y), which the
+    caller stores."""
     n = source.shape[1]
     key0, key1 = split_u64(seed[e])
     step_lo, step_hi = split_u64(step[e] + s)
     n_single = n_robots
     if rotate_passive != 0:
         n_single = n
-    force_x = pair_x + lookup[e, i, 0]
-    force_y = pair_y + lookup[e, i, 1]
+    tx = ti.cast(0.0, ti.f32)
+    ty = ti.cast(0.0, ti.f32)
     if ti.static(tethers):
         tx, ty = tether_force(e, i, source[e, i, 0], source[e, i, 1], anchor, tethered,
                               tether_stiffness, tether_reach, width, height, periodic_x)
-        force_x += tx
-        force_y += ty
-    x, y, theta, capped = move_particle(
-        e, i, source[e, i, 0], source[e, i, 1], orientation[e, i], params, actions, n_robots,
-        n_single, step_lo, step_hi, key0, key1, force_x, force_y, lookup[e, i, 2],
-        lookup[e, i, 3], env_params[e, 0], env_params[e, 1], env_params[e, 2], cap_fraction)
+    x, y, theta, capped, shift, m = move_particle(
+        e, i, source[e, i, 0], source[e, i, 1], orientation[e, i], source, params, actions,
+        neighbours, neighbour_count, n_robots, n_single, step_lo, step_hi, key0, key1, pair_x,
+        pair_y, pair_stiffness, lookup[e, i, 0], lookup[e, i, 1], tx, ty, lookup[e, i, 2],
+        lookup[e, i, 3], wall_distance[e, i], env_params[e, 0], env_params[e, 1],
+        env_params[e, 2], cap_fraction, grid, normal, inv_dx, width, height, periodic_x,
+        has_walls, epsilon, extrapolation, bonds, first_bonded, bond_cutoff_sigma,
+        bond_epsilon, substep_stiffness, max_substeps, substep_margin, tethers)
     if capped != 0:
         ti.atomic_add(counters[e, COUNTER_CAPS], 1)
+        if i < n_robots:
+            ti.atomic_add(counters[e, COUNTER_ROBOT_CAPS], 1)
+    if m > 1:
+        ti.atomic_add(counters[e, COUNTER_SUBSTEPPED], 1)
+        if i < n_robots:
+            ti.atomic_add(counters[e, COUNTER_ROBOT_SUBSTEPPED], 1)
     y, crossed = wrap(y, height)
+    crossed += shift
     if periodic_x != 0:
         x, crossed_x = wrap(x, width)
     orientation[e, i] = theta
@@ -186,24 +205,27 @@ def update_particle(
 @ti.func
 def look_up_walls(
     e, i, x, y, image: I32_2, params: F32_3, counters: I64_2, grid: F32_3, normal: F32_3,
-    reference: F64_3, lookup: F32_3, width, height, inv_dx, periodic_x, has_walls, has_grid,
-    epsilon, extrapolation, pushback_fraction, skin,
+    reference: F64_3, lookup: F32_3, wall_distance: F32_2, n_robots, width, height, inv_dx,
+    periodic_x, has_walls, has_grid, epsilon, extrapolation, pushback_fraction, skin,
 ):
     """After :func:`update_particle` moved particle i to (x, y): the packed lookup there
     (distance, flow) and ``kernels.look_up_and_push_back`` (the full wall lookup within reach
     of a wall, the push-back where needed), the (wall force, flow) cached for the next step in
-    ``lookup[e, i]``: the sampling loop and the last loop of ``kernels.advance_environment``
-    for one particle. Returns (x, y) after the push-back and 1 when the particle moved past
-    skin / 2, else 0."""
+    ``lookup[e, i]`` and the wall distance in ``wall_distance[e, i]``: the sampling loop and
+    the last loop of ``kernels.advance_environment`` for one particle. Returns (x, y) after the
+    push-back and 1 when the particle moved past skin / 2, else 0."""
     if has_grid != 0:
         d, ux, uy = sample_packed(grid, ti.cast(x, ti.f32), ti.cast(y, ti.f32), inv_dx,
                                   periodic_x)
-        x, y, crossed, pushed, fx, fy, ux, uy = look_up_and_push_back(
+        x, y, crossed, pushed, d, fx, fy, ux, uy = look_up_and_push_back(
             x, y, params[e, i, 0], d, ux, uy, grid, normal, inv_dx, height, periodic_x,
             has_walls, epsilon, extrapolation, pushback_fraction)
         if pushed != 0:
             image[e, i] += crossed
             ti.atomic_add(counters[e, COUNTER_PUSHBACKS], 1)
+            if i < n_robots:
+                ti.atomic_add(counters[e, COUNTER_ROBOT_PUSHBACKS], 1)
+        wall_distance[e, i] = d
         lookup[e, i, 0] = fx
         lookup[e, i, 1] = fy
         lookup[e, i, 2] = ux
@@ -219,7 +241,8 @@ def look_up_walls(
 @ti.kernel
 def begin_kernel(
     position: F64_3, params: F32_3, grid: F32_3, normal: F32_3, neighbour_count: I32_2,
-    reference: F64_3, lookup: F32_3, cache_valid: I32_1, flags: I32_2, width: ti.f64,
+    reference: F64_3, lookup: F32_3, wall_distance: F32_2, cache_valid: I32_1, flags: I32_2,
+    width: ti.f64,
     height: ti.f64, inv_dx: ti.f32, periodic_x: ti.i32, has_walls: ti.i32, has_grid: ti.i32,
     epsilon: ti.f32, extrapolation: ti.f32, skin: ti.f32,
 ):
@@ -231,8 +254,8 @@ def begin_kernel(
             flags[e, c] = 0
     for e, i in ti.ndrange(position.shape[0], position.shape[1]):
         if cache_valid[e] == 0:
-            refresh_lookup(e, i, grid, normal, position, params, lookup, inv_dx, periodic_x,
-                           has_grid, has_walls, epsilon, extrapolation)
+            refresh_lookup(e, i, grid, normal, position, params, lookup, wall_distance, inv_dx,
+                           periodic_x, has_grid, has_walls, epsilon, extrapolation)
         stale = moved_past_skin(e, i, position[e, i, 0], position[e, i, 1], reference, skin,
                                 width, height, periodic_x)
         if neighbour_count[e, 0] < 0 or stale != 0:
@@ -246,10 +269,12 @@ def steps_kernel(
     position: F64_3, scratch: F64_3, orientation: F64_2, image: I32_2, params: F32_3,
     env_params: F32_2, actions: I32_2, seed: I64_1, step: I64_1, counters: I64_2,
     grid: F32_3, normal: F32_3, neighbours: I32_3, neighbour_count: I32_2, reference: F64_3,
-    lookup: F32_3, flags: I32_2, first: ti.i32, active: ti.i32, n_robots: ti.i32,
-    width: ti.f64, height: ti.f64, inv_dx: ti.f32, periodic_x: ti.i32, has_walls: ti.i32,
-    has_grid: ti.i32, epsilon: ti.f32, extrapolation: ti.f32, cap_fraction: ti.f32,
-    pushback_fraction: ti.f32, skin: ti.f32, rotate_passive: ti.i32, unroll: ti.template(),
+    lookup: F32_3, wall_distance: F32_2, flags: I32_2, first: ti.i32, active: ti.i32,
+    n_robots: ti.i32, width: ti.f64, height: ti.f64, inv_dx: ti.f32, periodic_x: ti.i32,
+    has_walls: ti.i32, has_grid: ti.i32, epsilon: ti.f32, extrapolation: ti.f32,
+    cap_fraction: ti.f32, pushback_fraction: ti.f32, skin: ti.f32, rotate_passive: ti.i32,
+    substep_stiffness: ti.f32, max_substeps: ti.i32, substep_margin: ti.f32,
+    unroll: ti.template(),
     bonds: ti.template(), first_bonded: ti.i32, bond_cutoff_sigma: ti.f32,
     bond_epsilon: ti.f32, tethers: ti.template(), anchor: F64_3, tethered: I32_2,
     tether_stiffness: ti.f32, tether_reach: ti.f32,
@@ -270,20 +295,23 @@ def steps_kernel(
                 rebuild_if_flagged(e, i, flags[e, (s + 2) % 3], source, params, neighbours,
                                    neighbour_count, reference, counters, skin, width, height,
                                    periodic_x, bonds, first_bonded, bond_cutoff_sigma)
-                pair_x, pair_y = gather_pair_force(e, i, source, params, neighbours,
-                                                   neighbour_count, width, height, periodic_x,
-                                                   epsilon, extrapolation, bonds,
-                                                   first_bonded, bond_cutoff_sigma,
-                                                   bond_epsilon)
+                pair_x, pair_y, pair_k = gather_pair_force(
+                    e, i, source, params, neighbours, neighbour_count, width, height,
+                    periodic_x, epsilon, extrapolation, bonds, first_bonded, bond_cutoff_sigma,
+                    bond_epsilon, n_robots, env_params[e, 0], substep_margin)
                 x, y = update_particle(e, i, s, source, orientation, image, params, env_params,
-                                       actions, seed, step, counters, pair_x, pair_y, lookup,
-                                       n_robots, width, height, periodic_x, cap_fraction,
-                                       rotate_passive, tethers, anchor, tethered,
+                                       actions, seed, step, counters, neighbours,
+                                       neighbour_count, pair_x, pair_y, pair_k, lookup,
+                                       wall_distance, grid, normal, n_robots, width, height,
+                                       inv_dx, periodic_x, has_walls, epsilon, extrapolation,
+                                       cap_fraction, rotate_passive, bonds, first_bonded,
+                                       bond_cutoff_sigma, bond_epsilon, substep_stiffness,
+                                       max_substeps, substep_margin, tethers, anchor, tethered,
                                        tether_stiffness, tether_reach)
                 x, y, moved = look_up_walls(e, i, x, y, image, params, counters, grid, normal,
-                                            reference, lookup, width, height, inv_dx,
-                                            periodic_x, has_walls, has_grid, epsilon,
-                                            extrapolation, pushback_fraction, skin)
+                                            reference, lookup, wall_distance, n_robots, width,
+                                            height, inv_dx, periodic_x, has_walls, has_grid,
+                                            epsilon, extrapolation, pushback_fraction, skin)
                 target[e, i, 0] = x
                 target[e, i, 1] = y
                 if moved != 0:
@@ -353,16 +381,18 @@ class ParticleParallel:
         bonds = g.n_blockages > 0
         first_bonded = g.n_particles - g.n_blockages
         begin_kernel(g.position_um, g._params, g._grid, g._normal, g._neighbour_count,
-                     g._reference, g._lookup, g._cache_valid, self.flags, *common, skin)
+                     g._reference, g._lookup, g._wall_distance, g._cache_valid, self.flags,
+                     *common, skin)
         unroll = self.steps_per_launch
         for first in range(0, n_steps, unroll):
             steps_kernel(
                 g.position_um, self.scratch, g.orientation_rad, g.image, g._params,
                 g._env_params, actions, g._seed, g.step, g._counters, g._grid, g._normal,
-                g._neighbours, g._neighbour_count, g._reference, g._lookup, self.flags, first,
-                min(unroll, n_steps - first), g.n_robots, *common,
+                g._neighbours, g._neighbour_count, g._reference, g._lookup, g._wall_distance,
+                self.flags, first, min(unroll, n_steps - first), g.n_robots, *common,
                 cfg.displacement_cap_fraction, cfg.wall_pushback_fraction, skin,
-                int(cfg.rbc_rotational_diffusion), unroll, bonds, first_bonded,
+                int(cfg.rbc_rotational_diffusion), cfg.substep_stiffness, cfg.max_substeps,
+                cfg.substep_margin, unroll, bonds, first_bonded,
                 cfg.bond_cutoff_sigma, cfg.bond_epsilon_kt, g._tethers, g._anchor,
                 g._tethered, cfg.tether_stiffness_kt_per_um2, cfg.tether_reach_um)
         end_kernel(g.position_um, self.scratch, g.image, g.y_unwrapped_um, g._params, g.step,

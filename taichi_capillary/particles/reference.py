@@ -19,6 +19,14 @@ engine:
 
 Pairs are summed over all particles (minimum image) instead of neighbour lists.
 
+Sub-steps (SPEC section 5: where a contact is too stiff for one step): a particle whose step
+could meet a stiffness h = D_t dt / kT (V''_wall(d - reach) + the sum over its contacts of
+V''(r - reach_ij)) above ``substep_stiffness`` takes M = min(ceil(h / substep_stiffness),
+max_substeps) Euler-Maruyama sub-steps of dt / M, the pair and wall forces and the flow taken
+afresh at each sub-step's position (partners at the step's start), the tether force held, the
+noise from the Philox counter (step, particle, sub-step + 1); reach and reach_ij as in
+:func:`substep_counts`.
+
 Where the engine's wall grid is exact, the two agree to float32 rounding: walls along grid
 lines (the straight channels of the tests), where the engine's distance transform and the
 bilinear interpolation of a linear function are exact and the smoothed normal is the exact one
@@ -83,6 +91,9 @@ class StepInputs:
     cap_fraction: float
     pushback_fraction: float
     rotate_passive: bool
+    substep_stiffness: float = 0.5  # h per sub-step above which a particle sub-steps
+    max_substeps: int = 1  # most sub-steps per step (1: none)
+    substep_margin: float = 3.0  # reach towards a contact in thermal steps
     first_bonded: int = 2**62  # particles >= this index are blockages (default: none)
     bond_epsilon: float = 0.0  # LJ bond depth (kT)
     bond_cutoff_sigma: float = 2.5  # LJ bond cutoff in sigma
@@ -170,7 +181,10 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
         extrapolation=float(config.force_extrapolation_fraction),
         cap_fraction=float(config.displacement_cap_fraction),
         pushback_fraction=float(config.wall_pushback_fraction),
-        rotate_passive=bool(config.rbc_rotational_diffusion), first_bonded=first_bonded,
+        rotate_passive=bool(config.rbc_rotational_diffusion),
+        substep_stiffness=float(config.substep_stiffness),
+        max_substeps=int(config.max_substeps), substep_margin=float(config.substep_margin),
+        first_bonded=first_bonded,
         bond_epsilon=float(config.bond_epsilon_kt),
         bond_cutoff_sigma=float(config.bond_cutoff_sigma),
         anchor=None if anchor_um is None else np.asarray(anchor_um, dtype=np.float64).copy(),
@@ -180,20 +194,21 @@ def reference_inputs(config: Any, geometry: Any | None, flow: Any | None, *,
 
 
 def reference_noise(seed: np.ndarray, step: np.ndarray, n_particles: int, n_robots: int,
-                    rotate_passive: bool) -> np.ndarray:
-    """Standard normals [E, N, 3] (x, y, theta) that the engine uses at ``step``.
+                    rotate_passive: bool, sub: int = 0) -> np.ndarray:
+    """Standard normals [E, N, 3] (x, y, theta) that the engine uses at ``step`` (``sub`` = 0)
+    or at sub-step ``sub - 1`` of a sub-stepped step (x, y used).
 
     Robots (and every particle when passive rotation is on): Philox counter
-    (step lo, step hi, particle, 0) keyed by the env's seed, words 0-1 -> x, y and words 2-3
+    (step lo, step hi, particle, sub) keyed by the env's seed, words 0-1 -> x, y and words 2-3
     -> theta (cos branch).
     Passive particles otherwise: one call per pair of ranks r = 2k, 2k+1 (r = index - n_robots),
-    counter (step lo, step hi, 2^31 | k, 0); words 0-1 for the even rank, 2-3 for the odd.
+    counter (step lo, step hi, 2^31 | k, sub); words 0-1 for the even rank, 2-3 for the odd.
     """
     n_envs = len(seed)
     out = np.zeros((n_envs, n_particles, 3))
     key_lo, key_hi = split_u64_numpy(seed)
     step_lo, step_hi = split_u64_numpy(step)
-    env = np.zeros(n_envs, dtype=np.uint32)  # the env enters through its seed only
+    env = np.full(n_envs, sub, dtype=np.uint32)  # the env enters through its seed only
     key = np.stack([key_lo, key_hi], axis=-1)[:, None, :]
     single = np.arange(n_particles) if rotate_passive else np.arange(n_robots)
     if len(single):
@@ -319,68 +334,152 @@ def flow_velocity(velocity: np.ndarray, dx: float, x: np.ndarray, y: np.ndarray,
     return np.stack(out, axis=-1)
 
 
-def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
-    """One Euler–Maruyama step; returns position, orientation, y_shift, capped, pushed and
-    tethered (the tethers still holding; None without tethers)."""
-    s = inputs
-    pos = s.position.copy()
-    n_envs, n = pos.shape[:2]
-    radius = s.radius
-    # pair forces: all pairs, minimum image; force on i from j along -(r_j - r_i)
-    dx = _minimum_image(pos[:, None, :, 0] - pos[:, :, None, 0], s.width, s.periodic_x)
-    dy = _minimum_image(pos[:, None, :, 1] - pos[:, :, None, 1], s.height, True)
+def wca_stiffness(r: np.ndarray, cutoff: np.ndarray, epsilon: float, hold: float) -> np.ndarray:
+    """V''(r) (kT/µm²) of the WCA potential, s = cutoff 2^(-1/6), held at its value at ``hold``
+    s below that (where the held force is constant, the largest the contact can be); zero from
+    the cutoff on."""
+    sigma = np.asarray(cutoff, dtype=np.float64) / 2.0 ** (1.0 / 6.0)
+    r_eff = np.maximum(r, hold * sigma)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        ratio6 = (sigma / r_eff) ** 6
+        stiffness = 4.0 * epsilon * (156.0 * ratio6 ** 2 - 42.0 * ratio6) / r_eff ** 2
+    return np.where(r < cutoff, stiffness, 0.0)
+
+
+def _pair_forces(s: StepInputs, pos: np.ndarray, start: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pair forces [E, N, 2] on the particles at ``pos`` from their partners at ``start`` (all
+    pairs, minimum image), the pair distances [E, N, N] and the WCA-pair mask [N, N]."""
+    n = pos.shape[1]
+    dx = _minimum_image(start[:, None, :, 0] - pos[:, :, None, 0], s.width, s.periodic_x)
+    dy = _minimum_image(start[:, None, :, 1] - pos[:, :, None, 1], s.height, True)
     r = np.hypot(dx, dy)
-    cutoff = radius[:, :, None] + radius[:, None, :]
+    cutoff = s.radius[:, :, None] + s.radius[:, None, :]
     magnitude = wca_force(r, cutoff, s.epsilon, s.extrapolation)
+    wca = ~np.eye(n, dtype=bool)
     if s.first_bonded < n:
         bonded = np.zeros((n, n), dtype=bool)
         bonded[s.first_bonded:, s.first_bonded:] = True
         bond = lennard_jones_force(r, cutoff, s.bond_cutoff_sigma, s.bond_epsilon,
                                    s.extrapolation)
         magnitude = np.where(bonded[None], bond, magnitude)
+        wca &= ~bonded
     off_diagonal = ~np.eye(n, dtype=bool)[None]
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(off_diagonal & (r > 0), magnitude / r, 0.0)
-    force = np.stack([(-scale * dx).sum(-1), (-scale * dy).sum(-1)], -1)
+    return np.stack([(-scale * dx).sum(-1), (-scale * dy).sum(-1)], -1), r, wca
+
+
+def substep_counts(s: StepInputs, drift: np.ndarray, pair_distance: np.ndarray,
+                   wca: np.ndarray, distance: np.ndarray | None) -> np.ndarray:
+    """Sub-steps M [E, N] of each particle's step: h = D_t dt / kT (V''_wall(d - reach) +
+    sum_j V''(r_ij - reach_ij)), M = min(ceil(h / substep_stiffness), max_substeps), 1 where
+    h is not above substep_stiffness.
+
+    reach = margin sqrt(2 D_t dt) + |drift|, the plain step's deterministic displacement
+    ``drift`` [E, N, 2] (forces, swim, flow; before the cap); reach_ij = margin
+    (sqrt(2 D_t dt)_i + sqrt(2 D_t dt)_j) + the swim step of each robot of the pair (any
+    action), counted for the pairs in contact (r_ij < a_i + a_j) but blockage pairs (bonds)."""
+    n_envs, n = s.radius.shape
+    if s.max_substeps <= 1:
+        return np.ones((n_envs, n), dtype=int)
+    swimmer = np.zeros((n_envs, n))
+    swimmer[:, : s.n_robots] = s.swim_step[:, None]
+    reach_ij = (s.substep_margin * (s.noise_t[:, :, None] + s.noise_t[:, None, :])
+                + swimmer[:, :, None] + swimmer[:, None, :])
+    cutoff = s.radius[:, :, None] + s.radius[:, None, :]
+    contact = wca[None] & (pair_distance < cutoff)
+    pair_stiffness = np.where(contact, wca_stiffness(pair_distance - reach_ij, cutoff,
+                                                     s.epsilon, s.extrapolation), 0.0).sum(-1)
+    wall_stiffness = np.zeros((n_envs, n))
+    if distance is not None:
+        reach = s.substep_margin * s.noise_t + np.linalg.norm(drift, axis=-1)
+        wall_stiffness = wca_stiffness(distance - reach, s.radius, s.epsilon, s.extrapolation)
+    h = s.mobility_dt * (wall_stiffness + pair_stiffness)
+    m = np.minimum(np.ceil(h / s.substep_stiffness), s.max_substeps)
+    return np.where(h > s.substep_stiffness, m, 1).astype(int)
+
+
+def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
+    """One Euler–Maruyama step (sub-stepped where a contact is stiff, see the module
+    docstring); returns position, orientation, y_shift, capped, pushed, tethered (the tethers
+    still holding; None without tethers) and substeps (M per particle)."""
+    s = inputs
+    start = s.position.copy()
+    pos = start.copy()
+    n_envs, n = pos.shape[:2]
+    radius = s.radius
+    pair, pair_distance, wca = _pair_forces(s, pos, start)
     # wall force and flow at the current positions
     flow = np.zeros_like(pos)
     if s.velocity is not None:
         flow = flow_velocity(s.velocity, s.velocity_dx, pos[..., 0], pos[..., 1], s.periodic_x)
+    wall = np.zeros_like(pos)
+    distance = None
     if s.walls is not None:
         distance, normal = wall_distance(s.walls, pos[..., 0], pos[..., 1])
-        push = wca_force(distance, radius, s.epsilon, s.extrapolation)
-        force += push[..., None] * normal
+        wall = wca_force(distance, radius, s.epsilon, s.extrapolation)[..., None] * normal
     tethered = None
+    tether = np.zeros_like(pos)
     if s.anchor is not None:
         offset_x = _minimum_image(pos[..., 0] - s.anchor[..., 0], s.width, s.periodic_x)
         offset_y = _minimum_image(pos[..., 1] - s.anchor[..., 1], s.height, True)
         tx, ty, tethered = tether_force_numpy(offset_x, offset_y, s.tethered, s.tether_stiffness,
                                               s.tether_reach)
-        force[..., 0] += tx
-        force[..., 1] += ty
-    step = s.mobility_dt[..., None] * force
+        tether = np.stack([tx, ty], -1)
     theta = s.orientation.copy()
     turn = np.zeros_like(theta)
+    swim = np.zeros_like(pos)
     robots = s.n_robots
     if robots:
         act = s.actions[:, :robots]
-        swim = s.swim_step[:, None] * (act == 0)
-        step[:, :robots, 0] += swim * np.cos(theta[:, :robots])
-        step[:, :robots, 1] += swim * np.sin(theta[:, :robots])
+        along = s.swim_step[:, None] * (act == 0)
+        swim[:, :robots, 0] = along * np.cos(theta[:, :robots])
+        swim[:, :robots, 1] = along * np.sin(theta[:, :robots])
         turn[:, :robots] = s.turn_step[:, None] * ((act == 1).astype(float) - (act == 2))
-    size = np.linalg.norm(step, axis=-1)
-    cap = s.cap_fraction * radius
-    capped = size > cap
-    step *= np.where(capped, cap / np.maximum(size, 1e-300), 1.0)[..., None]
+    drift = (s.mobility_dt[..., None] * (pair + wall + tether) + swim
+             + s.flow_step[:, None, None] * flow)
+    m = substep_counts(s, drift, pair_distance, wca, distance)
     noise = reference_noise(s.seed, s.step, n, robots, s.rotate_passive)
-    pos = pos + step + s.flow_step[:, None, None] * flow + s.noise_t[..., None] * noise[..., :2]
+    cap = s.cap_fraction * radius
+    capped = np.zeros((n_envs, n), dtype=bool)
+    y_shift = np.zeros((n_envs, n), dtype=int)
+    for k in range(int(m.max())):
+        active = m > k
+        if k > 0:  # wrap, then the forces and the flow at the sub-step's position
+            shift = np.where(active, np.floor(pos[..., 1] / s.height), 0).astype(int)
+            pos[..., 1] -= shift * s.height
+            y_shift += shift
+            if s.periodic_x:
+                pos[..., 0] -= np.where(active, np.floor(pos[..., 0] / s.width), 0) * s.width
+            pair = _pair_forces(s, pos, start)[0]
+            if s.velocity is not None:
+                flow = flow_velocity(s.velocity, s.velocity_dx, pos[..., 0], pos[..., 1],
+                                     s.periodic_x)
+            if s.walls is not None:
+                distance, normal = wall_distance(s.walls, pos[..., 0], pos[..., 1])
+                wall = wca_force(distance, radius, s.epsilon, s.extrapolation)[..., None] * normal
+        # sub-step k draws with sub = k + 1; a plain step (M = 1) takes the step's own draw
+        gauss = reference_noise(s.seed, s.step, n, robots, s.rotate_passive, sub=k + 1)
+        if k == 0:
+            gauss = np.where((m > 1)[..., None], gauss, noise)
+        scale = 1.0 / m
+        step = (s.mobility_dt * scale)[..., None] * (pair + wall + tether) + swim * scale[..., None]
+        size = np.linalg.norm(step, axis=-1)
+        over = size > cap
+        step *= np.where(over, cap / np.maximum(size, 1e-300), 1.0)[..., None]
+        moved = (pos + step + (s.flow_step[:, None] * scale)[..., None] * flow
+                 + (s.noise_t * np.sqrt(scale))[..., None] * gauss[..., :2])
+        pos = np.where(active[..., None], moved, pos)
+        capped |= active & over
     rotate = np.zeros(n, dtype=bool)
     rotate[:robots] = True
     if s.rotate_passive:
         rotate[:] = True
     theta = np.where(rotate[None], theta + turn + s.noise_r * noise[..., 2], theta)
-    y_shift = np.floor(pos[..., 1] / s.height).astype(int)
-    pos[..., 1] -= y_shift * s.height
+    shift = np.floor(pos[..., 1] / s.height).astype(int)
+    pos[..., 1] -= shift * s.height
+    y_shift += shift
     if s.periodic_x:
         pos[..., 0] -= np.floor(pos[..., 0] / s.width) * s.width
     pushed = np.zeros((n_envs, n), dtype=bool)
@@ -393,4 +492,4 @@ def reference_step(inputs: StepInputs) -> dict[str, np.ndarray]:
         pos[..., 1] -= shift * s.height
         y_shift += shift
     return {"position": pos, "orientation": theta, "y_shift": y_shift, "capped": capped,
-            "pushed": pushed, "tethered": tethered}
+            "pushed": pushed, "tethered": tethered, "substeps": m}
