@@ -163,7 +163,7 @@ class BatchedLattice:
         """Start from shifted populations [B, 9, ny, nx] given on the grid (zero in walls).
 
         The values at this lattice's fluid cells are taken as they are; see
-        ``lbm.resolve.transfer_populations`` to carry a state over to a changed mask.
+        ``lbm.transfer.transfer_populations`` to carry a state over to a changed mask.
         """
         topo = self.topology
         dense = np.asarray(dense)

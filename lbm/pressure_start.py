@@ -19,7 +19,7 @@ the same steady flow supplies it:
   per region connected by faces, then zero mean), factorised once per mask (sparse LU, ~0.1 s
   for the 38k fluid cells of the default bed).
 - start (``pressure_start``): the state transferred to the new mask
-  (``lbm.resolve.transfer_populations``) plus the change of the Darcy solution between the old
+  (``lbm.transfer.transfer_populations``) plus the change of the Darcy solution between the old
   and the new mask, drho = (p_new - p_old) / c_s^2 (zero mass per region) and
   du = u_new - u_old, as the linearised equilibrium change w_q (drho + 3 c_q . du), so the
   model's own error on the old flow cancels;
@@ -49,7 +49,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from lbm.lattice import VELOCITY_X, VELOCITY_Y, WEIGHTS
-from lbm.resolve import _neighbour_mean_density, periodic_components, transfer_populations
+from lbm.transfer import neighbour_mean_density, periodic_components, transfer_populations
 
 SOUND_SPEED_SQUARED = 1.0 / 3.0
 """c_s^2 of D2Q9 in lattice units: p = c_s^2 rho."""
@@ -267,12 +267,12 @@ def pressure_change(old: DarcyNetwork, new: DarcyNetwork) -> tuple[np.ndarray, n
     rho_new = new.to_dense(p_new / SOUND_SPEED_SQUARED)
     u_old, u_new = old.to_dense(old.velocity(p_old)), new.to_dense(new.velocity(p_new))
     # zero mass per region: the old values left in the new walls would otherwise change the
-    # region's mass (and with it the steady state, see lbm.resolve)
+    # region's mass (and with it the steady state, see lbm.transfer)
     # cells that were solid start (in ``transfer_populations``) at the mean density of their
     # old fluid neighbours: their change is from the same mean of the old Darcy density
     added = new.fluid & ~old.fluid
     if added.any():
-        rho_old = np.where(added, _neighbour_mean_density(rho_old, old.fluid), rho_old)
+        rho_old = np.where(added, neighbour_mean_density(rho_old, old.fluid), rho_old)
     delta_rho = new.to_dense(new.zero_mean((rho_new - rho_old)[new.fluid]))
     return delta_rho, np.where(new.fluid[..., None], u_new - u_old, 0.0)
 
@@ -288,7 +288,7 @@ def pressure_correction(net: DarcyNetwork, density_rate: np.ndarray) -> np.ndarr
 
 def pressure_start(populations: np.ndarray, old: DarcyNetwork, new: DarcyNetwork) -> np.ndarray:
     """Shifted populations [9, ny, nx] for ``new``'s mask: ``populations`` (a state on
-    ``old``'s mask) carried over by ``lbm.resolve.transfer_populations`` plus the Darcy change
+    ``old``'s mask) carried over by ``lbm.transfer.transfer_populations`` plus the Darcy change
     ``pressure_change(old, new)`` as an equilibrium change. Every connected fluid region keeps
     the mass of a solve from rest."""
     out = transfer_populations(populations, old.fluid, new.fluid)

@@ -31,8 +31,9 @@ import numpy as np
 
 from lbm.config import SolverConfig
 from lbm.pressure_start import equilibrium_change
-from lbm.resolve import resolve_steady_batch, transfer_populations
+from lbm.resolve import resolve_steady_batch
 from lbm.solver import ProgressCallback, SteadyFlow, solve_steady_batch
+from lbm.transfer import transfer_populations
 
 
 def coarsen_mask(mask: np.ndarray, factor: int = 2) -> np.ndarray:
