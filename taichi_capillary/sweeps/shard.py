@@ -49,7 +49,9 @@ def shard_complete(out: str | os.PathLike[str], index: int) -> bool:
     return shard_run(out, index).is_complete
 
 
-def _configure_threads(arch: str, threads: int | None) -> str:
+def configure_threads(arch: str, threads: int | None) -> str:
+    """Set torch's (and, if unset, OpenMP's) thread count to ``threads`` where given and
+    initialise Taichi on ``arch`` with it; returns the arch in use ("cpu" or "cuda")."""
     import torch
 
     from taichi_capillary.runtime import init_taichi
@@ -73,7 +75,7 @@ def run_shard(sweep: SweepConfig, index: int, out: str | os.PathLike[str],
         return str(folder)
     rows = sweep.shards()[index]
     folder.mkdir(parents=True, exist_ok=True)
-    _configure_threads(arch, threads)
+    configure_threads(arch, threads)
     members = [Member(r["radius_um"], r["speed_bl_per_s"], seed=r["seed"]) for r in rows]
     config = sweep.shard_config(members)
     scene = build_scene(config.scene, arch=arch, progress=False)

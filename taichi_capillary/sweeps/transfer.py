@@ -48,7 +48,7 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     from taichi_capillary.runtime import torch_device
     from taichi_capillary.scene import build_scene
     from taichi_capillary.sweeps.shard import (
-        _configure_threads,
+        configure_threads,
         deployment_particle_steps,
         deployment_record,
         robot_steps,
@@ -57,7 +57,7 @@ def run_transfer(checkpoint: str | os.PathLike[str], sweep: SweepConfig,
     out = Path(out)
     repeats = int(deployments or sweep.members_per_point)
     _, payloads = load_checkpoints([Path(checkpoint)])
-    _configure_threads(arch, threads)
+    configure_threads(arch, threads)
     scene_config = sweep.scene
     scene = build_scene(scene_config, arch=arch, progress=False)
     out.mkdir(parents=True, exist_ok=True)
