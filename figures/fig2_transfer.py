@@ -38,6 +38,16 @@ def success_panel(ax, fig, table: dict[str, np.ndarray], title: str) -> None:
     fig.colorbar(image, ax=ax, shrink=0.85, label="success probability")
 
 
+def training_cell(radii: np.ndarray, speeds: np.ndarray,
+                  trained: dict) -> tuple[int, int] | None:
+    """(radius index, speed index) of the grid cell of the training point; None when the
+    grid does not hold it."""
+    i = np.flatnonzero(np.isclose(np.asarray(radii, dtype=float), float(trained["radius_um"])))
+    j = np.flatnonzero(np.isclose(np.asarray(speeds, dtype=float),
+                                  float(trained["speed_bl_per_s"])))
+    return (int(i[0]), int(j[0])) if i.size and j.size else None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -55,12 +65,12 @@ def main() -> None:
     success_panel(axes[0, 0], fig, transfer,
                   f"one policy (trained at a = {trained_at['radius_um']:g} µm, "
                   f"{trained_at['speed_bl_per_s']:g} bl/s) everywhere")
-    radii = list(transfer["radius_um"])
-    speeds = list(transfer["speed_bl_per_s"])
-    if trained_at["radius_um"] in radii and trained_at["speed_bl_per_s"] in speeds:
-        axes[0, 0].plot(radii.index(trained_at["radius_um"]) - 0.3,
-                        speeds.index(trained_at["speed_bl_per_s"]) + 0.3, marker="*",
-                        color="red", markersize=12, linestyle="none",
+    cell = training_cell(transfer["radius_um"], transfer["speed_bl_per_s"], trained_at)
+    if cell is not None:  # the axes are categorical: the cell of the point, not its value
+        i, j = cell
+        axes[0, 0].add_patch(plt.Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False,
+                                           edgecolor="red", linewidth=2))
+        axes[0, 0].plot(i, j + 0.3, marker="*", color="red", markersize=12, linestyle="none",
                         label="the policy was trained here")
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=min(len(handles), 5),

@@ -41,7 +41,10 @@ def draw(monkeypatch, script: str, arguments: list[str], out: Path) -> list[dict
         drawn.append([{"title": ax.get_title(), "x": ax.get_xlabel(), "y": ax.get_ylabel(),
                        "visible": ax.axison, "ticks": len(ax.get_xticks()) > 0,
                        "maps": [m.get_cmap().name for m in [*ax.get_images(), *ax.collections]
-                                if getattr(m, "get_array", lambda: None)() is not None]}
+                                if getattr(m, "get_array", lambda: None)() is not None],
+                       "stars": [tuple(float(v) for v in (line.get_xdata()[0],
+                                                          line.get_ydata()[0]))
+                                 for line in ax.get_lines() if line.get_marker() == "*"]}
                       for ax in fig.axes])
         save(fig, path)
 
@@ -114,6 +117,19 @@ def test_fig2_transfer_sets_the_one_policy_beside_the_trained_ones(tiny, monkeyp
     assert len(found) == 2 and found[0].startswith("one policy (trained at a = ")
     assert found[1] == "policies trained at each point"
     check_axes(axes)
+    # the star sits in the training point's cell (categorical axes: cell indices)
+    import json
+
+    import h5py
+
+    trained = json.loads((tiny / "transfer" / "transfer.json").read_text())["trained_task"]
+    with h5py.File(tiny / "transfer" / "phase_diagram.h5", "r") as handle:
+        radii, speeds = list(handle["radius_um"][...]), list(handle["speed_bl_per_s"][...])
+    i = int(np.argmin(np.abs(np.asarray(radii) - trained["radius_um"])))
+    j = int(np.argmin(np.abs(np.asarray(speeds) - trained["speed_bl_per_s"])))
+    assert np.isclose(radii[i], trained["radius_um"])
+    (x, y), = axes[0]["stars"]
+    assert abs(x - i) < 0.5 and abs(y - j) < 0.5
 
 
 def test_fig2_peclet_plots_success_against_both_numbers(tiny, monkeypatch, tmp_path) -> None:
