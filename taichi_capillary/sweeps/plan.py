@@ -69,8 +69,10 @@ class SweepConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Geometry, flow and chemical field shared by every member."""
     flag_counter_rate: float = 1e-4
-    """A point is flagged when its wall push-backs or displacement caps per particle-step
-    (robots and RBCs) during deployment exceed this rate."""
+    """A point is flagged when the robots' own wall push-backs or displacement caps (the larger
+    of the two, summed over its members) per robot-step during deployment exceed this rate
+    (``robot_step_rate``; records without robot counters fall back to all particles' events per
+    particle-step, ``sweeps.results``)."""
 
     def __post_init__(self) -> None:
         for name in ("radii_um", "speeds_bl_per_s"):
