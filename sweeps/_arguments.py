@@ -66,6 +66,12 @@ def sweep_from_arguments(args: argparse.Namespace, **extra: Any):
         scene["geometry"] = args.geometry
     if scene:
         values["scene"] = scene
-    return sweep_config(args.preset, values, radii_um=args.radii, speeds_bl_per_s=args.speeds,
-                        members_per_point=args.members, episodes=args.episodes,
-                        deploy_duration_s=args.deploy_duration_s, seed=args.seed, **extra)
+    from taichi_capillary.config import ConfigError
+
+    try:
+        return sweep_config(args.preset, values, radii_um=args.radii,
+                            speeds_bl_per_s=args.speeds, members_per_point=args.members,
+                            episodes=args.episodes, deploy_duration_s=args.deploy_duration_s,
+                            seed=args.seed, **extra)
+    except ConfigError as error:  # one line naming what is wrong, not a traceback
+        raise SystemExit(f"error: {error}") from None

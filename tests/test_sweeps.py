@@ -349,3 +349,13 @@ def test_a_folder_of_an_older_version_continues_unless_a_value_changed(tmp_path)
     prepare_folder(sweep, tmp_path)  # same sweep: the missing keys have their defaults
     with pytest.raises(ConfigError, match="different sweep"):
         prepare_folder(_tiny(flag_counter_rate=0.5), tmp_path)
+
+
+def test_a_bad_setting_in_a_sweep_script_is_one_line_not_a_traceback(tmp_path) -> None:
+    result = subprocess.run([sys.executable, str(ROOT / "sweeps" / "phase_diagram.py"),
+                             "--radii=-1,2", "--out", str(tmp_path / "out")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    assert "error: radii_um must be positive" in result.stderr
+    assert not (tmp_path / "out").exists()
