@@ -75,3 +75,20 @@ def sweep_from_arguments(args: argparse.Namespace, **extra: Any):
                             seed=args.seed, **extra)
     except ConfigError as error:  # one line naming what is wrong, not a traceback
         raise SystemExit(f"error: {error}") from None
+
+
+def add_run_arguments(parser: argparse.ArgumentParser, progress_help: str = "hide the progress "
+                      "bars") -> None:
+    """--threads, --arch and --no-progress, spelled and defaulted as in the ``capillary``
+    commands (``--arch auto`` picks CUDA when a GPU is present)."""
+    parser.add_argument("--threads", type=int, help="CPU threads")
+    parser.add_argument("--arch", choices=["auto", "cpu", "cuda"], default="auto",
+                        help="Taichi backend (default: auto, CUDA when a GPU is present)")
+    parser.add_argument("--no-progress", action="store_true", help=progress_help)
+
+
+def resolved_arch(args: argparse.Namespace) -> str:
+    """``args.arch`` with ``auto`` resolved to cpu or cuda."""
+    from taichi_capillary.runtime import resolve_arch
+
+    return resolve_arch(args.arch)

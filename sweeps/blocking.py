@@ -24,7 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from _arguments import float_list  # noqa: E402
+from _arguments import add_run_arguments, float_list, resolved_arch  # noqa: E402
 
 
 def int_list(text: str) -> tuple[int, ...]:
@@ -50,9 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="deploy this trained member (transferred to every radius) "
                              "instead of the heuristic run-and-rotate policy")
     parser.add_argument("--seed", type=int)
-    parser.add_argument("--threads", type=int, help="CPU threads")
-    parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu")
-    parser.add_argument("--no-progress", action="store_true")
+    add_run_arguments(parser)
     parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
     args = parser.parse_args(argv)
     values = tomllib.loads(args.config.read_text()) if args.config else {}
@@ -63,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     config = blocking_preset(args.preset, **values, radii_um=args.radii,
                              robot_counts=args.robots, repeats=args.repeats,
                              duration_s=args.duration_s, seed=args.seed)
-    path = run_blocking(config, args.out, progress=not args.no_progress, arch=args.arch,
+    path = run_blocking(config, args.out, progress=not args.no_progress, arch=resolved_arch(args),
                         threads=args.threads)
     print(format_table(path))
     print(f"wrote {path} and {args.out / 'blocking.h5'}")

@@ -21,7 +21,11 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from _arguments import add_grid_arguments, sweep_from_arguments  # noqa: E402
+from _arguments import (  # noqa: E402
+    add_grid_arguments,
+    resolved_arch,
+    sweep_from_arguments,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "thread each; ray/slurm: default or 0 = no limit)")
     parser.add_argument("--threads", type=int,
                         help="threads per shard (default: cores / workers locally)")
-    parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu")
+    parser.add_argument("--arch", choices=["auto", "cpu", "cuda"], default="auto",
+                        help="Taichi backend (default: auto, CUDA when a GPU is present)")
     parser.add_argument("--ray-address", help="running Ray cluster (default: start a local one)")
     parser.add_argument("--slurm-partition", help="SLURM partition")
     parser.add_argument("--slurm-time-min", type=int, default=720,
@@ -57,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sweep = sweep_from_arguments(args, members_per_shard=args.members_per_shard)
     executor = ExecutorConfig(executor=args.executor, workers=args.workers,
-                              threads=args.threads, arch=args.arch,
+                              threads=args.threads, arch=resolved_arch(args),
                               ray_address=args.ray_address, slurm_partition=args.slurm_partition,
                               slurm_time_min=args.slurm_time_min,
                               slurm_cpus_per_task=args.slurm_cpus_per_task)

@@ -19,7 +19,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from _arguments import add_grid_arguments, sweep_from_arguments  # noqa: E402
+from _arguments import (  # noqa: E402
+    add_grid_arguments,
+    add_run_arguments,
+    resolved_arch,
+    sweep_from_arguments,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,14 +37,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", type=Path, required=True,
                         help="a member checkpoint (.pt) of 'capillary train' or of a sweep")
     add_grid_arguments(parser)
-    parser.add_argument("--threads", type=int, help="CPU threads")
-    parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_run_arguments(parser, "hide the progress bar")
     args = parser.parse_args(argv)
     if not args.checkpoint.exists():
         parser.error(f"checkpoint {args.checkpoint} does not exist")
     sweep = sweep_from_arguments(args)
-    table = run_transfer(args.checkpoint, sweep, args.out, arch=args.arch,
+    table = run_transfer(args.checkpoint, sweep, args.out, arch=resolved_arch(args),
                          threads=args.threads, progress=not args.no_progress)
     print(format_table(table))
     print(f"wrote {args.out / 'phase_diagram.h5'} and {args.out / 'summary.csv'}")

@@ -7,7 +7,7 @@ DIR/<arrangement>.h5 (see taichi_capillary.applications.unblocking); an interrup
 continues with the arrangements not yet finished.
 
     python sweeps/unblocking.py --preset quick --out runs/unblocking
-    python sweeps/unblocking.py --preset quick --policy runs/rr-1p8/checkpoints/member_003.pt \\
+    python sweeps/unblocking.py --preset quick --checkpoint runs/rr-1p8/checkpoints/member_003.pt \\
         --out runs/unblocking-learned
     python sweeps/unblocking.py --preset quick --flow-mode fixed --out runs/unblocking-fixed
 """
@@ -17,10 +17,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import tomllib
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from _arguments import add_run_arguments, resolved_arch  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="quick",
                         help="lengths and tolerances to start from (flags and --config override)")
     parser.add_argument("--config", type=Path, help="TOML file with UnblockingConfig keys")
-    parser.add_argument("--policy", help="'run-and-rotate' (heuristic) or a member checkpoint .pt")
+    parser.add_argument("--checkpoint", type=Path,
+                        help="a member checkpoint .pt (default: the preset's policy, "
+                             "run-and-rotate unless the config names one)")
+    parser.add_argument("--policy", help=argparse.SUPPRESS)  # old spelling of --checkpoint
     parser.add_argument("--flow-mode", choices=FLOW_MODES,
                         help="resolved: particles feel the flow re-solved around the plugs; "
                              "fixed: the free flow throughout (the paper's)")
@@ -46,9 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-duration-s", type=float, help="longest time the robots act")
     parser.add_argument("--seed", type=int, help="seed of the particle system and the policy")
     parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
-    parser.add_argument("--threads", type=int, help="CPU threads")
-    parser.add_argument("--arch", choices=["cpu", "cuda"], default="cpu")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_run_arguments(parser)
     args = parser.parse_args(argv)
     values = {}
     if args.config is not None:
@@ -59,14 +64,16 @@ def main(argv: list[str] | None = None) -> int:
     arrangements = (None if args.arrangements is None else
                     tuple(a.strip() for a in args.arrangements.split(",") if a.strip()))
     config = unblocking_preset(args.preset, **{
-        **values, "policy": args.policy or values.get("policy"),
+        **values, "policy": (str(args.checkpoint) if args.checkpoint is not None
+                             else args.policy or values.get("policy")),
         "flow_mode": args.flow_mode or values.get("flow_mode"),
         "arrangements": arrangements or values.get("arrangements"),
         "plugs_per_arrangement": args.plugs or values.get("plugs_per_arrangement"),
         "max_duration_s": args.max_duration_s or values.get("max_duration_s"),
         "seed": values.get("seed") if args.seed is None else args.seed})
-    init_taichi(args.arch, threads=args.threads)
-    path = run_unblocking(config, args.out, progress=not args.no_progress, device=args.arch)
+    arch = resolved_arch(args)
+    init_taichi(arch, threads=args.threads)
+    path = run_unblocking(config, args.out, progress=not args.no_progress, device=arch)
     summary = json.loads(path.read_text())
     print(f"policy: {summary['policy']}; flow: {config.flow_mode}; dt = {config.dt_s * 1e3:g} ms; "
           f"wash-out up to {config.washout_s:g} s after the robots are switched off (until no "

@@ -359,3 +359,14 @@ def test_a_bad_setting_in_a_sweep_script_is_one_line_not_a_traceback(tmp_path) -
     assert "Traceback" not in result.stderr
     assert "error: radii_um must be positive" in result.stderr
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("script", ["phase_diagram", "transfer", "blocking", "unblocking"])
+def test_sweep_scripts_share_the_cli_flags(script) -> None:
+    result = subprocess.run([sys.executable, str(ROOT / "sweeps" / f"{script}.py"), "--help"],
+                            capture_output=True, text=True, timeout=120, check=True)
+    text = " ".join(result.stdout.split())
+    assert "--arch {auto,cpu,cuda}" in text and "default: auto" in text
+    assert "--threads" in text and "--no-progress" in text
+    if script != "phase_diagram":
+        assert "--checkpoint CHECKPOINT" in text
