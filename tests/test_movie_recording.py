@@ -9,9 +9,9 @@ import pytest
 
 from taichi_capillary.config import ConfigError
 from taichi_capillary.deployment.policies import RunAndRotatePolicy
-from taichi_capillary.deployment.runner import DeployConfig
+from taichi_capillary.deployment.runner import DeployConfig, deployment_env_seeds
 from taichi_capillary.deployment.service import deploy_groups, engine_factory
-from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv, env_seeds
+from taichi_capillary.envs.chemotaxis import ChemotaxisConfig, ChemotaxisEnv
 
 TASK = ChemotaxisConfig(n_robots=3)
 
@@ -46,7 +46,7 @@ def test_recorded_rbc_positions_equal_the_engine_stepped_by_hand(recorded, defau
     task = TASK.without_resets()
     env = ChemotaxisEnv(engine_factory(default_scene, "cpu")(task, 2), task,
                         default_scene.field)
-    env.set_parameters(seeds=env_seeds(config.seed, 2))
+    env.set_parameters(seeds=deployment_env_seeds(config, [0]))  # member 0's own starts
     observation, _ = env.reset()
     policy = RunAndRotatePolicy()
     n_rbc = env.engine.n_rbc
